@@ -1,0 +1,32 @@
+# The two commands of the README: `make demo` (the main job, small built-in default) and
+# `make test`. Each sets up .venv on first use with the machine's python3.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m experiments.demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q -n auto
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -n auto -m slow
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+bench: $(STAMP)
+	$(PY) -m experiments.bench_data
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache
