@@ -11,6 +11,7 @@ distances [N, O, S, S], per-action maps [N, A, O, S, S].
 from __future__ import annotations
 
 import functools
+import math
 from functools import partial
 
 import jax
@@ -183,10 +184,20 @@ def optimal_action_mask(mechanism: str | Mechanism, mazes, goal_maps,
 
 
 def random_tie_break(key: jax.Array, mask: jax.Array) -> jax.Array:
-    """Index of a uniformly chosen True entry along axis -4: [..., A, O, S, S] -> int32."""
-    # A flat draw, reshaped: threefry over a 5-d shape takes seconds longer to compile.
-    noise = jax.random.uniform(key, (mask.size,)).reshape(mask.shape)
-    return jnp.argmax(jnp.where(mask, noise, -1.0), axis=-4).astype(jnp.int32)
+    """Index of a uniformly chosen True entry along axis -4: [..., A, O, S, S] -> int32.
+
+    One uniform draw per state picks the j-th True entry, j uniform on [0, count): random
+    numbers are the cost here, and this needs A times fewer than noise on every entry.
+    Where no entry is True, the first index is returned.
+    """
+    state_shape = mask.shape[:-4] + mask.shape[-3:]
+    # A flat draw, reshaped: threefry over a many-dimensional shape compiles far slower.
+    u = jax.random.uniform(key, (math.prod(state_shape),)).reshape(state_shape)
+    count = mask.sum(axis=-4)
+    j = jnp.minimum((u * count).astype(jnp.int32), jnp.maximum(count - 1, 0))
+    rank = jnp.cumsum(mask, axis=-4) - 1  # rank of each True entry among the True ones
+    chosen = mask & (rank == j[..., None, :, :, :])
+    return jnp.argmax(chosen, axis=-4).astype(jnp.int32)
 
 
 @partial(jax.jit, static_argnames="mechanism")

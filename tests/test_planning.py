@@ -113,3 +113,14 @@ def test_bad_shapes_are_named():
         jgppn.optimal_distances("news", mazes[0], maps)
     with pytest.raises(ValueError, match="K >= 1 iterations, got 0"):
         jgppn.value_iteration_actions("news", mazes, maps, 0)
+
+
+@pytest.mark.parametrize("mechanism,paper", [("news", 94.2), ("diffdrive", 85.1)])
+def test_value_iteration_baseline_matches_the_paper(mechanism, paper):
+    # The paper's appendix table: value iteration with K=20 on 15x15 test mazes. Agreement
+    # checks the generator's maze distribution and the metric together.
+    mazes, maps, _ = _mazes(mechanism, 15, num=1024, seed=11)
+    actions = jgppn.value_iteration_actions(mechanism, mazes, maps, num_iterations=20)
+    opt = 100 * float(np.asarray(jgppn.policy_metrics(mechanism, mazes, maps, actions)
+                                 .optimal).mean())
+    assert abs(opt - paper) < 1.5
