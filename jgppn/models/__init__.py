@@ -1,0 +1,37 @@
+"""Planners: VIN, GPPN and Hyper-VIN as Flax Linen modules, built from a PlannerConfig.
+
+Every planner maps ``apply({'params': p}, mazes [B,S,S], goal_maps [B,O,S,S])`` to float32
+logits ``[B,A,O,S,S]`` (axis 1 action, axis 2 orientation), for any maze size S.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import numpy as np
+
+from jgppn.models.common import compute_dtype
+from jgppn.models.config import PlannerConfig
+from jgppn.models.gppn import GPPN
+from jgppn.models.hypervin import HyperVIN
+from jgppn.models.vin import VIN
+
+
+def make_planner(config: PlannerConfig) -> nn.Module:
+    """The Flax module that ``config`` describes."""
+    common = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
+                  k=config.k, f=config.f, l_h=config.l_h, dtype=compute_dtype(config.dtype),
+                  unroll=config.unroll)
+    if config.model == "vin":
+        return VIN(l_q=config.l_q, **common)
+    if config.model == "hypervin":
+        return HyperVIN(l_q=config.l_q, **common)
+    return GPPN(gate=config.gppn_gate, **common)
+
+
+def count_params(params) -> int:
+    """Number of scalars in a parameter pytree (arrays or ShapeDtypeStructs)."""
+    return int(sum(np.prod(leaf.shape, dtype=np.int64) for leaf in jax.tree.leaves(params)))
+
+
+__all__ = ["GPPN", "VIN", "HyperVIN", "PlannerConfig", "count_params", "make_planner"]

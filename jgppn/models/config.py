@@ -1,0 +1,68 @@
+"""PlannerConfig: the hyperparameters of a planner, validated on construction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from jgppn.mechanisms import get_mechanism
+
+MODELS = ("vin", "gppn", "hypervin")
+GATES = ("single", "full")
+DTYPES = ("float32", "bfloat16")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Hyperparameters of a VIN / GPPN / Hyper-VIN planner.
+
+    - ``k``: iterations. Every model computes exactly K recurrent maps: VIN/Hyper-VIN the value
+      maps v¹..v^K (K+1 q-convolutions, the last one feeds the policy), GPPN the hidden maps
+      h¹..h^K (h¹ = h0 from the conv stem, then K−1 LSTM updates), as in the original code.
+    - ``f``: odd kernel size of the recurrent convolution (VIN q-conv, GPPN h→x conv).
+    - ``l_h``: hidden channels (VIN/Hyper-VIN stem, GPPN LSTM state; also the Hyper-VIN
+      hypernetwork width). ``l_q``: q-channels per orientation (VIN, Hyper-VIN). Hyper-VIN keeps
+      a predicted ``F·F·2O × l_q·O`` kernel per cell, so use a small ``l_q`` for it (the paper's
+      Hyper-VIN table halved the hidden sizes: l_h=75, l_q=300, F=3).
+    - ``gppn_gate``: "single" (the paper's experiments: a one-channel F×F conv of h feeds a
+      per-cell LSTMCell) or "full" (a ConvLSTM: all 4 gates from an F×F conv of h).
+    - ``dtype``: compute dtype; parameters stay float32 and logits are returned as float32.
+    - ``unroll``: ``lax.scan`` unroll factor of the K-step recurrence (speed only).
+    """
+
+    model: str = "gppn"
+    mechanism: str = "news"
+    k: int = 20
+    f: int = 9
+    l_h: int = 150
+    l_q: int = 600
+    gppn_gate: str = "single"
+    dtype: str = "float32"
+    unroll: int = 1
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model {self.model!r}; expected one of {MODELS}")
+        try:
+            get_mechanism(self.mechanism)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"unknown mechanism {self.mechanism!r}") from err
+        for name in ("k", "f", "l_h", "l_q", "unroll"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.f % 2 == 0:
+            raise ValueError(f"f must be odd (zero 'same' padding), got f={self.f}")
+        if self.gppn_gate not in GATES:
+            raise ValueError(f"unknown gppn_gate {self.gppn_gate!r}; expected one of {GATES}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {DTYPES}")
+
+    @property
+    def num_actions(self) -> int:
+        """A, the mechanism's number of actions."""
+        return get_mechanism(self.mechanism).num_actions
+
+    @property
+    def num_orientations(self) -> int:
+        """O, the mechanism's number of orientations."""
+        return get_mechanism(self.mechanism).num_orientations

@@ -1,0 +1,304 @@
+"""Gated Path Planning Network (Lee, Parisotto et al. 2018).
+
+Gate "single" (the paper's experiments and the authors' code): the maze enters only through
+h0/c0; each of the K−1 recurrent steps feeds x = ConvF×F(h → 1 channel) into a PyTorch-style
+LSTMCell (input size 1, hidden l_h) applied at every cell independently. Gate "full": a ConvLSTM
+whose 4 gates all come from one ConvF×F(h → 4·l_h) (+ bias), i.e. full input gating.
+
+LSTM gate order along the 4·l_h axis is PyTorch's (i, f, g, o); both PyTorch bias vectors
+(``b_ih``, ``b_hh``) are kept so parameter counts match. Weights are stored input-major
+(``w_ih [1, 4·l_h]``, ``w_hh [l_h, 4·l_h]``), the transpose of PyTorch's layout.
+Logit channel ``a·O + o`` (action-major) is reshaped to ``[B, A, O, S, S]``.
+
+K: K hidden maps h¹..h^K, h¹ = h0 from the stem and K−1 LSTM updates, as in the original.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from jgppn.models.common import (
+    Conv,
+    conv2d,
+    dense,
+    planner_inputs,
+    shift_scatter,
+    shift_sum,
+    to_logits,
+    uniform_init,
+)
+
+
+class LSTMParams(nn.Module):
+    """PyTorch LSTMCell parameters, all U(±1/√hidden): returns (w_ih, w_hh, b_ih, b_hh)."""
+
+    in_features: int
+    hidden: int
+
+    @nn.compact
+    def __call__(self):
+        init = uniform_init(1.0 / math.sqrt(self.hidden))
+        g = 4 * self.hidden
+        return (self.param("w_ih", init, (self.in_features, g)),
+                self.param("w_hh", init, (self.hidden, g)),
+                self.param("b_ih", init, (g,)),
+                self.param("b_hh", init, (g,)))
+
+
+def lstm_update(gates, c, dt=jnp.float32):
+    """PyTorch LSTMCell nonlinearity: gates [..., 4L] (i,f,g,o), c [..., L] -> (h' dt, c')."""
+    i, f, g, o = jnp.split(gates, 4, axis=-1)
+    c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+    return (jax.nn.sigmoid(o) * jnp.tanh(c)).astype(dt), c
+
+
+class GateWeights(NamedTuple):
+    """Weights of the single-gate recurrence, prepared for the fused matmul.
+
+    ``w [l_h, 4·l_h + F·F]`` (compute dtype) is ``[w_hh | taps]`` with
+    ``taps[:, u·F+v] = conv_x kernel[u, v, :, 0]``; ``w_ih``/``bias`` ``[4·l_h]`` (bias =
+    b_ih + b_hh) and ``b_x`` ``[1]`` are float32.
+    """
+
+    w: jax.Array
+    w_ih: jax.Array
+    bias: jax.Array
+    b_x: jax.Array
+
+
+def _project(h, wts: GateWeights, grid):
+    """h [N,l_h] -> (z [N,4·l_h+F·F] = h·w, x [N,1] = ConvF×F(h) + b_x), float32."""
+    z = dense(h, wts.w)
+    taps = z[:, wts.w_ih.shape[0]:].reshape(*grid, -1)
+    return z, shift_sum(taps).reshape(-1, 1) + wts.b_x
+
+
+# Per-gate constants along the gate axis of [N, 4, l_h]: act = m·σ(s·a) + b gives σ for i, f, o
+# and tanh(a) = 2σ(2a) − 1 for g, so one expression (one fused loop, one sigmoid per element)
+# covers all four gates; concatenating four separate results costs extra passes on CPU.
+_GATE_SCALE = jnp.array([1.0, 1.0, 2.0, 1.0])[:, None]
+_GATE_SHIFT = jnp.array([0.0, 0.0, -1.0, 0.0])[:, None]
+
+
+def _activations(z, x, wts: GateWeights):
+    """Gate activations (σ(i), σ(f), tanh(g), σ(o)) [N,4,l_h] from the projection of h."""
+    n, g4 = z.shape[0], wts.w_ih.shape[0]
+    a = z[:, :g4] + x * wts.w_ih + wts.bias
+    return _GATE_SCALE * jax.nn.sigmoid(_GATE_SCALE * a.reshape(n, 4, -1)) + _GATE_SHIFT
+
+
+def _cell(act, c):
+    """LSTMCell update from gate activations [N,4,l_h]: -> (h', c', tanh(c')), float32."""
+    c = act[:, 1] * c + act[:, 0] * act[:, 2]
+    t = jnp.tanh(c)
+    return act[:, 3] * t, c, t
+
+
+def _cell_bwd(act, c_prev, t, dh, dc):
+    """Adjoint of :func:`_cell` ∘ gate nonlinearities: -> (da [N,4·l_h], dc_prev)."""
+    i, f, g, o = (act[:, k].astype(jnp.float32) for k in range(4))
+    t = t.astype(jnp.float32)
+    dc = dc + dh * o * (1.0 - t * t)
+    da = jnp.concatenate([dc * g * i * (1.0 - i), dc * c_prev * f * (1.0 - f),
+                          dc * i * (1.0 - g * g), dh * t * o * (1.0 - o)], axis=-1)
+    return da, dc * f
+
+
+def _augment(h, x, dt):
+    """[h^T; 1; x^T] [l_h+2, N]: one dot with it gives the w_hh, bias and w_ih gradients."""
+    return jnp.concatenate([h.T, jnp.ones((1, h.shape[0]), dt), x.T.astype(dt)], axis=0)
+
+
+def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
+    """``steps`` ≥ 1 LSTM updates from (h0, c0) [N,l_h]: -> (h, saved for the backward pass).
+
+    The scan carry holds the projection (z, x) of h (next to h and c), so that each body ends
+    with the matmul and its outputs are materialised between iterations (otherwise XLA fuses
+    the F·F tap sum into the LSTM's elementwise loop and recomputes it for every channel).
+    Saved per step: gate activations, the cell state and [h^T; 1; x^T].
+    """
+    def body(carry, _):
+        z, x, c, h = carry
+        act = _activations(z, x, wts)
+        h_next, c_next, t = _cell(act, c)
+        h_next = h_next.astype(dt)
+        saved = (act.astype(dt), c, t.astype(dt), _augment(h, x, dt))
+        return (*_project(h_next, wts, grid), c_next, h_next), saved
+
+    z, x = _project(h0, wts, grid)
+    (z, x, c, h), saved = jax.lax.scan(body, (z, x, c0, h0), None, length=steps - 1,
+                                       unroll=unroll)
+    act = _activations(z, x, wts)
+    h_out, _, t = _cell(act, c)
+    last = (act.astype(dt), c, t.astype(dt), _augment(h, x, dt))
+    return h_out.astype(dt), (saved, last, wts)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
+def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt, unroll: int):
+    """h after ``steps`` single-gate GPPN updates; h0, c0 [N,l_h], grid = (B, S, S).
+
+    Same maths as autodiff through the forward, with a hand-written backward pass: one reverse
+    scan whose matmuls are all in [M,K]x[K,N] form (on CPU XLA runs transposed-operand bf16
+    dots as slow float32 ones) and whose per-step elementwise work is a few fused passes.
+    """
+    return _recurrence_fwd(h0, c0, wts, steps, grid, dt, unroll)[0]
+
+
+def _recurrence_vjp_fwd(h0, c0, wts, steps, grid, dt, unroll):
+    return _recurrence_fwd(h0, c0, wts, steps, grid, dt, unroll)
+
+
+def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
+    saved_mid, last, wts = saved
+    lh, g4 = dh.shape[1], wts.w_ih.shape[0]
+    f = math.isqrt(wts.w.shape[1] - g4)
+    # da @ [w_hh^T | w_ih] gives dh's w_hh part and dx together.
+    wa_t = jnp.concatenate([wts.w[:, :g4].T, wts.w_ih[:, None].astype(dt)], axis=1)
+    taps_t = wts.w[:, g4:].T
+
+    def step(carry, xs):
+        """Adjoint of one cell + the projection of its input h."""
+        dh, dc, acc = carry
+        act, c_prev, t, aug = xs
+        da, dc = _cell_bwd(act, c_prev, t, dh.astype(jnp.float32), dc)
+        da = da.astype(dt)
+        y = dense(da, wa_t)
+        dx = y[:, lh:]
+        dtaps = shift_scatter(dx.reshape(*grid, 1), f).reshape(dx.shape[0], -1).astype(dt)
+        grads = (dense(aug, da), dense(aug[:lh], dtaps), jnp.sum(dx).reshape(1))
+        acc = grads if acc is None else jax.tree.map(jnp.add, acc, grads)
+        return (y[:, :lh] + dense(dtaps, taps_t), dc, acc), None
+
+    carry, _ = step((dh, jnp.zeros(dh.shape, jnp.float32), None), last)
+    (dh, dc, acc), _ = jax.lax.scan(step, carry, saved_mid, reverse=True, unroll=unroll)
+    g_gates, g_taps, db_x = acc
+    dw = jnp.concatenate([g_gates[:lh], g_taps], axis=1).astype(wts.w.dtype)
+    return dh.astype(dt), dc, GateWeights(dw, g_gates[lh + 1], g_gates[lh], db_x)
+
+
+single_gate_recurrence.defvjp(_recurrence_vjp_fwd, _recurrence_vjp_bwd)
+
+
+class GPPN(nn.Module):
+    """GPPN planner: ``apply({'params': p}, mazes [B,S,S], goal_maps [B,O,S,S])`` -> [B,A,O,S,S].
+
+    With ``return_intermediates=True`` also returns ``{"h": [K,B,S,S,l_h]}`` (float32, h0 first).
+
+    ``impl`` picks how the single gate's recurrence is computed (same maths, speed only):
+    "custom" (default): the one-channel F×F conv shares a matmul with ``h·w_hh`` (per-tap
+    projections, then a shifted sum) and the backward pass is hand-written;
+    "autodiff": the same forward, differentiated by JAX; "conv": the textbook form
+    (``lax.conv`` for x plus a separate ``h·w_hh`` dot), differentiated by JAX.
+    The full gate always uses ``lax.conv`` and autodiff.
+    """
+
+    num_actions: int
+    num_orientations: int
+    k: int = 20
+    f: int = 9
+    l_h: int = 150
+    gate: str = "single"
+    dtype: jnp.dtype = jnp.float32
+    unroll: int = 1
+    impl: str = "custom"
+
+    @nn.compact
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+        o, lh, dt = self.num_orientations, self.l_h, self.dtype
+        x = planner_inputs(mazes, goal_maps, o, dt)
+        grid = x.shape[:3]
+        hid = Conv(lh, 3, o + 1, dtype=dt, name="hid")(x)
+        # h0 and c0 read the same input: one conv with the two kernels side by side.
+        k_h0, b_h0 = Conv(lh, 3, lh, name="h0").weights()
+        k_c0, b_c0 = Conv(lh, 3, lh, name="c0").weights()
+        hc = conv2d(hid.astype(dt), jnp.concatenate([k_h0, k_c0], axis=-1).astype(dt))
+        h0 = (hc[..., :lh] + b_h0).astype(dt).reshape(-1, lh)
+        c0 = (hc[..., lh:] + b_c0).reshape(-1, lh)
+
+        if self.gate == "single":
+            h, mid = self._single_gate(h0, c0, grid, return_intermediates)
+        else:
+            h, mid = self._full_gate(h0, c0, grid, return_intermediates)
+        pi = Conv(self.num_actions * o, 1, lh, use_bias=False, dtype=dt, name="policy")
+        logits = to_logits(pi(h.reshape(*grid, lh)), self.num_actions, o)
+        if not return_intermediates:
+            return logits
+        hs = [h0[None]] + ([mid, h[None]] if self.k > 1 else [])
+        hs = jnp.concatenate(hs, axis=0).reshape(-1, *grid, lh)
+        return logits, {"h": hs.astype(jnp.float32)}
+
+    def _single_gate(self, h0, c0, grid, keep):
+        """K−1 single-gate updates of h0, c0 [N,l_h]: -> (h, h1..h_{K-2} [K−2,N,l_h] | None)."""
+        f, lh, dt, steps = self.f, self.l_h, self.dtype, self.k - 1
+        k_x, b_x = Conv(1, f, lh, name="conv_x").weights()
+        w_ih, w_hh, b_ih, b_hh = LSTMParams(1, lh, name="lstm")()
+        if self.impl not in ("custom", "autodiff", "conv"):
+            raise ValueError(f"unknown impl {self.impl!r}; expected custom, autodiff or conv")
+        if steps == 0:
+            return h0, None
+        if self.impl == "conv":
+            w_hh, k_x = w_hh.astype(dt), k_x.astype(dt)
+
+            def project(h):
+                x = conv2d(h.reshape(*grid, lh), k_x).reshape(-1, 1) + b_x
+                return dense(h, w_hh), x
+
+            def cell(proj, c):
+                return lstm_update(proj[0] + proj[1] * w_ih[0] + b_ih + b_hh, c, dt)
+
+            return _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, keep)
+
+        taps = k_x.reshape(f * f, lh).T  # taps[:, u·F+v] = k_x[u, v, :, 0]
+        wts = GateWeights(jnp.concatenate([w_hh, taps], axis=1).astype(dt), w_ih[0],
+                          b_ih + b_hh, b_x)
+        if keep:  # the forward pass alone, keeping the hidden maps
+            h, saved = _recurrence_fwd(h0, c0, wts, steps, grid, dt, self.unroll)
+            (*_, augs), (*_, aug_last), _ = saved  # augs hold h0..h_{K-2} transposed
+            return h, jnp.swapaxes(jnp.concatenate([augs[1:], aug_last[None]])[:, :lh], 1, 2)
+        if self.impl == "custom":
+            return single_gate_recurrence(h0, c0, wts, steps, grid, dt, self.unroll), None
+
+        def project(h):
+            return _project(h, wts, grid)
+
+        def cell(proj, c):
+            h, c, _ = _cell(_activations(*proj, wts), c)
+            return h.astype(dt), c
+
+        return _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, keep)
+
+    def _full_gate(self, h0, c0, grid, keep):
+        """K−1 ConvLSTM updates (all 4 gates from ConvF×F(h)); same outputs as _single_gate."""
+        lh, dt = self.l_h, self.dtype
+        k_g, b_g = Conv(4 * lh, self.f, lh, name="gates").weights()
+        k_g = k_g.astype(dt)
+        if self.k == 1:
+            return h0, None
+
+        def project(h):
+            return conv2d(h.reshape(*grid, lh), k_g).reshape(-1, 4 * lh) + b_g
+
+        def cell(pre, c):
+            return lstm_update(pre, c, dt)
+
+        return _autodiff_recurrence(project, cell, h0, c0, self.k - 1, self.unroll, keep)
+
+
+def _autodiff_recurrence(project, cell, h0, c0, steps, unroll, keep):
+    """``steps`` ≥ 1 updates ``h, c = cell(project(h), c)`` as one scan (see _recurrence_fwd
+    for why the carry is the projection): -> (h, stacked h1..h_{steps-1} or None)."""
+    def body(carry, _):
+        proj, c = carry
+        h, c = cell(proj, c)
+        return (project(h), c), (h if keep else None)
+
+    (proj, c), mid = jax.lax.scan(body, (project(h0), c0), None, length=steps - 1,
+                                  unroll=unroll)
+    return cell(proj, c)[0], mid

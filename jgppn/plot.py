@@ -1,0 +1,165 @@
+"""Matplotlib pictures of mazes, policies, learning curves and planner internals.
+
+Shared by the notebooks and the experiment commands, so both draw the same figures. Each
+function draws into a given ``ax`` (or a new figure) and returns the figure or axes.
+``matplotlib`` is an optional dependency (``pip install jgppn[plot]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jgppn.mechanisms import get_mechanism
+
+_STEP = {"N": (-1, 0), "E": (0, 1), "W": (0, -1), "S": (1, 0), "NE": (-1, 1),
+         "NW": (-1, -1), "SE": (1, 1), "SW": (1, -1)}
+_HEADING = [(-1, 0), (0, 1), (0, -1), (1, 0)]  # orientations N, E, W, S
+
+
+def _pyplot():
+    import matplotlib.pyplot as plt  # headless, matplotlib falls back to Agg by itself
+
+    return plt
+
+
+def _axes(ax, size=(4, 4)):
+    if ax is not None:
+        return ax.figure, ax
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=size)
+    return fig, ax
+
+
+def draw_maze(maze, goal=None, ax=None, title: str | None = None):
+    """A maze [S, S] (walls dark, free light) with its goal ``(o, y, x)`` as a green dot."""
+    fig, ax = _axes(ax)
+    maze = np.asarray(maze)
+    ax.imshow(maze, cmap="Greys_r", vmin=-0.3, vmax=1.0, interpolation="nearest")
+    if goal is not None:
+        goal = _goal_tuple(goal)
+        ax.plot(goal[2], goal[1], "o", color="tab:green", markersize=9, markeredgecolor="k")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def _goal_tuple(goal):
+    goal = np.asarray(goal)
+    if goal.ndim == 3:
+        goal = np.argwhere(goal > 0)[0]
+    return tuple(int(v) for v in goal)
+
+
+def draw_values(maze, values, goal=None, ax=None, title: str | None = None,
+                unreachable: int | None = None, cmap: str = "viridis"):
+    """A value or distance map [S, S] over the free cells (walls blank), with a colour bar."""
+    fig, ax = _axes(ax)
+    maze, values = np.asarray(maze), np.asarray(values, dtype=float)
+    shown = np.where(maze > 0, values, np.nan)
+    if unreachable is not None:
+        shown = np.where(values >= unreachable, np.nan, shown)
+    image = ax.imshow(shown, cmap=cmap, interpolation="nearest")
+    fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
+    ax.imshow(np.where(maze > 0, np.nan, 0.0), cmap="Greys", vmin=-1, vmax=1,
+              interpolation="nearest")
+    if goal is not None:
+        g = _goal_tuple(goal)
+        ax.plot(g[2], g[1], "o", color="tab:red", markersize=8, markeredgecolor="k")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def draw_policy(maze, actions, mechanism="news", goal=None, orientation: int = 0,
+                wrong=None, ax=None, title: str | None = None):
+    """Policy arrows on the free cells of orientation ``orientation``.
+
+    ``actions`` int [O, S, S]. ``wrong`` (bool [O, S, S]) marks states where the policy is
+    not optimal: those cells are shaded red. Differential drive: a forward move is an arrow
+    along the orientation's heading, turns are drawn as small 'R' / 'L'.
+    """
+    fig, ax = _axes(ax)
+    mech = get_mechanism(mechanism)
+    maze, actions = np.asarray(maze), np.asarray(actions)
+    draw_maze(maze, goal, ax=ax, title=title)
+    if wrong is not None:
+        bad = np.asarray(wrong)[orientation] & (maze > 0)
+        ax.imshow(np.where(bad, 1.0, np.nan), cmap="Reds", vmin=0, vmax=1.5, alpha=0.6,
+                  interpolation="nearest")
+    ys, xs = np.nonzero(maze > 0)
+    for y, x in zip(ys, xs, strict=True):
+        name = mech.action_names[int(actions[orientation, y, x])]
+        if mech.name == "diffdrive":
+            if name == "forward":
+                dy, dx = _HEADING[orientation]
+            else:
+                ax.text(x, y, "R" if name == "turn_right" else "L", ha="center",
+                        va="center", fontsize=6, color="tab:blue")
+                continue
+        else:
+            dy, dx = _STEP[name]
+        ax.annotate("", xy=(x + 0.35 * dx, y + 0.35 * dy), xytext=(x - 0.3 * dx, y - 0.3 * dy),
+                    arrowprops={"arrowstyle": "->", "color": "tab:blue", "lw": 0.8})
+    return ax
+
+
+def plot_learning_curves(curves, labels=None, ax=None, ylabel: str = "validation %Opt",
+                         title: str | None = None, mean_band: bool = False):
+    """Curves [runs, epochs] (fractions or percentages) against epoch number, one line each;
+    ``mean_band`` adds the mean with a ±1 std band."""
+    fig, ax = _axes(ax, size=(5, 3.5))
+    curves = np.atleast_2d(np.asarray(curves, dtype=float))
+    if curves.max() <= 1.0:
+        curves = 100 * curves
+    epochs = np.arange(1, curves.shape[1] + 1)
+    for i, curve in enumerate(curves):
+        label = labels[i] if labels is not None else None
+        ax.plot(epochs, curve, lw=1.0, alpha=0.35 if mean_band else 0.9, label=label)
+    if mean_band:
+        mean, std = curves.mean(axis=0), curves.std(axis=0)
+        ax.plot(epochs, mean, color="k", lw=2, label="mean")
+        ax.fill_between(epochs, mean - std, mean + std, color="k", alpha=0.15)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    if labels is not None or mean_band:
+        ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def image_grid(maps, maze=None, columns: int = 5, titles=None, cmap: str = "viridis",
+               figsize_per_cell: float = 2.0):
+    """A grid of maps [n, S, S] (e.g. a value map after each iteration); walls blanked."""
+    plt = _pyplot()
+    maps = np.asarray(maps, dtype=float)
+    rows = -(-len(maps) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(figsize_per_cell * columns,
+                                                     figsize_per_cell * rows), squeeze=False)
+    for i, ax in enumerate(axes.ravel()):
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if i >= len(maps):
+            ax.axis("off")
+            continue
+        shown = maps[i] if maze is None else np.where(np.asarray(maze) > 0, maps[i], np.nan)
+        ax.imshow(shown, cmap=cmap, interpolation="nearest")
+        if titles is not None:
+            ax.set_title(titles[i], fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path: str, dpi: int = 120) -> None:
+    """Save a figure atomically (a PNG is complete or absent) and close it."""
+    from jgppn.fileio import atomic_open
+
+    fig = fig.figure if hasattr(fig, "figure") and not hasattr(fig, "savefig") else fig
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format=path.rsplit(".", 1)[-1], dpi=dpi, bbox_inches="tight")
+    _pyplot().close(fig)

@@ -1,0 +1,184 @@
+"""A training run on disk: the per-epoch driver behind ``experiments.train``.
+
+It runs the same compiled epoch as :func:`jgppn.training.make_train`, one epoch per call, so
+that it can show progress, append ``history.jsonl`` and save an orbax checkpoint after every
+epoch, and resume a killed run to the same result. A run directory holds:
+
+- ``config.json``: the training configuration, hyperparameters, seed and data path;
+- ``history.jsonl``: one line per finished epoch;
+- ``checkpoints/``: orbax checkpoints of the whole training state (the last two epochs);
+- ``summary.json``: best epoch, validation / test %Opt and %Suc of the selected model,
+  parameter count, training mazes/s and compile seconds (written at the end).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import numpy as np
+
+from jgppn import checkpoint
+from jgppn.data import Dataset
+from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
+from jgppn.models import PlannerConfig
+from jgppn.training import (
+    THRESHOLDS,
+    HParams,
+    TrainConfig,
+    check_data_matches,
+    check_hparams,
+    epochs_to_reach,
+    jit_init_state,
+    jit_run_epoch,
+    jit_selected_model_metrics,
+    num_params,
+    prepare_data,
+)
+
+
+class RunError(ValueError):
+    """A run directory that cannot be used as asked; the message says why."""
+
+
+def config_to_dict(config: TrainConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(raw: dict) -> TrainConfig:
+    """The inverse of :func:`config_to_dict`, with a clear error for unknown fields."""
+    raw = dict(raw)
+    planner_fields = {f.name for f in dataclasses.fields(PlannerConfig)}
+    planner = raw.pop("planner", {})
+    unknown = set(planner) - planner_fields
+    unknown |= set(raw) - {f.name for f in dataclasses.fields(TrainConfig)}
+    if unknown:
+        raise RunError(f"unknown configuration fields {sorted(unknown)}")
+    return TrainConfig(planner=PlannerConfig(**planner), **raw)
+
+
+def _float_row(metrics) -> dict:
+    return {name: (bool(v) if name == "diverged" else float(v))
+            for name, v in metrics._asdict().items()}
+
+
+def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.PathLike,
+        hparams: HParams = HParams(), resume: bool = False, progress: bool = True,
+        data_path: str | None = None, on_epoch=None) -> dict:
+    """Train ``config`` on ``dataset`` into ``run_dir``; returns the summary.
+
+    ``resume=True`` continues from the last checkpoint of the same configuration. Without it
+    an existing run directory is refused, so nothing written before is overwritten.
+    ``on_epoch(epoch, row)`` is called after each epoch's files are written.
+    """
+    run_dir = os.path.abspath(os.fspath(run_dir))
+    check_data_matches(config, dataset, data_path or "dataset")
+    hp = check_hparams(hparams)
+    record = {"config": config_to_dict(config),
+              "hparams": {k: float(v) for k, v in hparams._asdict().items()},
+              "seed": int(seed), "data": data_path, "mechanism": dataset.mechanism,
+              "size": dataset.size}
+    config_path = os.path.join(run_dir, "config.json")
+    history_path = os.path.join(run_dir, "history.jsonl")
+    if os.path.exists(config_path):
+        if not resume:
+            raise RunError(f"{run_dir} already holds a run; pass resume (--resume) to continue "
+                           "it, or choose another output directory")
+        before = read_json(config_path)
+        for name in ("config", "hparams", "seed", "mechanism", "size"):
+            if before.get(name) != record[name]:
+                raise RunError(f"{run_dir} was started with {name}={before.get(name)!r}, "
+                               f"now {record[name]!r}: resume needs the same settings")
+    else:
+        write_json(config_path, record)
+
+    data = prepare_data(dataset)
+    state = jit_init_state(config, jax.random.key(seed), hp, data.train)
+    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    rows = []
+    if resume and checkpoint.latest_step(mgr) is not None:
+        state = checkpoint.restore(mgr, state)
+        done = int(state.epoch)
+        rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done] if os.path.exists(
+            history_path) else []
+        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
+            handle.writelines(json.dumps(r) + "\n" for r in rows)
+    elif os.path.exists(history_path):
+        os.remove(history_path)
+
+    start = time.perf_counter()
+    compiled = jit_run_epoch.lower(config, state, hp, data).compile()
+    compile_seconds = time.perf_counter() - start
+    num_batches = len(dataset.train) // config.batch_size
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=config.epochs, initial=int(state.epoch), unit="epoch",
+               desc=f"{config.planner.model} {dataset.mechanism}", disable=not progress)
+    while int(state.epoch) < config.epochs and not bool(state.diverged):
+        tic = time.perf_counter()
+        state, metrics = compiled(state, hp, data)
+        jax.block_until_ready(state)
+        wall = time.perf_counter() - tic
+        row = {"epoch": int(state.epoch), **_float_row(metrics), "wall_seconds": wall,
+               "train_mazes_per_second": num_batches * config.batch_size / wall}
+        append_jsonl(history_path, row)
+        checkpoint.save(mgr, int(state.epoch), state)
+        rows.append(row)
+        bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_opt=f"{row['val_opt']:.3f}")
+        bar.update(1)
+        if on_epoch is not None:
+            on_epoch(int(state.epoch), row)
+    bar.close()
+    mgr.close()
+
+    final = {k: float(v) for k, v in jit_selected_model_metrics(config, state, data).items()}
+    val_curve = np.array([r["val_opt"] for r in rows], np.float32)
+    reach = np.asarray(epochs_to_reach(val_curve)) if len(rows) else -np.ones(4, int)
+    walls = [r["wall_seconds"] for r in rows]
+    summary = {
+        "model": config.planner.model, "mechanism": dataset.mechanism, "size": dataset.size,
+        "k": config.planner.k, "f": config.planner.f, "seed": int(seed),
+        "learning_rate": record["hparams"]["learning_rate"],
+        "epochs_done": int(state.epoch), "diverged": bool(state.diverged),
+        "best_epoch": int(state.best_epoch), **final,
+        "epochs_to_reach": {f"{int(t * 100)}": int(e) for t, e in
+                            zip(THRESHOLDS, reach, strict=True)},
+        "num_params": num_params(config, data.train),
+        "train_mazes_per_second": (num_batches * config.batch_size * len(walls) / sum(walls)
+                                   if walls else None),
+        "compile_seconds": compile_seconds,
+        "train_size": len(dataset.train), "valid_size": len(dataset.valid),
+        "test_size": len(dataset.test),
+    }
+    write_json(os.path.join(run_dir, "summary.json"), summary)
+    return summary
+
+
+def load_run(run_dir: str | os.PathLike):
+    """``(record, config)`` of a run directory: its config.json and TrainConfig."""
+    run_dir = os.path.abspath(os.fspath(run_dir))
+    config_path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(config_path):
+        raise RunError(f"{run_dir}: not a run directory (no config.json)")
+    record = read_json(config_path)
+    return record, config_from_dict(record["config"])
+
+
+def restore_best_params(run_dir: str | os.PathLike, config: TrainConfig, record: dict,
+                        sample):
+    """The selected (best-by-validation) parameters of a run's latest checkpoint."""
+    run_dir = os.path.abspath(os.fspath(run_dir))
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    if not os.path.isdir(ckpt_dir):
+        raise checkpoint.CheckpointError(f"{ckpt_dir}: no checkpoints in this run directory")
+    hp = check_hparams(HParams(**record["hparams"]))
+    template = jit_init_state(config, jax.random.key(0), hp, sample)
+    mgr = checkpoint.manager(ckpt_dir)
+    try:
+        state = checkpoint.restore(mgr, template)
+    finally:
+        mgr.close()
+    return state.best_params, int(state.best_epoch)

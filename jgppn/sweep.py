@@ -1,0 +1,594 @@
+"""Sweeps: many training runs stacked along a run axis, laid over every device.
+
+Two entry points:
+
+- :func:`sweep_train` ``(config, data, seeds, hparams)``: the whole training of every run as
+  one pure, jit-compiled program, ``train`` of :mod:`jgppn.training` mapped over a leading
+  run axis (seeds and float hyperparameters), for notebooks.
+- :func:`run_sweep` ``(spec, out_dir)``: the on-disk driver behind ``experiments.sweep``. For
+  each group of a :class:`~jgppn.sweep_spec.SweepSpec` it compiles one per-epoch program
+  over all the group's runs, shows progress, checkpoints the stacked state with orbax after
+  every epoch (a killed sweep resumes mid-group), writes each finished group's results
+  atomically (skipped on resume), and at the end a results file with a row per run and a
+  summary per configuration (mean ± std over seeds).
+
+**Equivalence.** Run ``i`` computes exactly what ``make_train(config, data)(key(seed_i),
+hparams_i)`` computes (same init, shuffles, updates, selection), so results equal the
+standalone run's to float tolerance (differences of about 1e-7 come from XLA fusing the
+batched program differently).
+
+**Divergence.** Runs are independent: a run whose loss or parameters turn non-finite is
+marked ``diverged`` (its best-by-validation model is the last one before) while the others go
+on unchanged. A group stops early only once all its runs have diverged.
+
+**Devices.** The run axis is sharded over a 1-D :class:`~jax.sharding.Mesh` of all devices
+(``jax.devices()``: every local GPU, or every device of every process after
+``jax.distributed.initialize``); the data is replicated. The per-run program is wrapped in
+:func:`jax.shard_map`, so each device trains its own block of runs with no communication.
+The run count is padded to a multiple of the device count with copies of run 0, dropped from
+every result. Multi-process sweeps are plain JAX multi-controller programs: every process
+runs the same driver, builds the same global arrays, and process 0 alone writes results
+(``out_dir`` must be on a file system all processes share: orbax writes each process's
+shards, and every process reads finished groups back on resume). A checkpointed group
+resumes on the same number of devices (the padded run count is part of its shapes).
+
+**Within a device** (``chunk``): ``None`` vmaps all of its runs at once (one wide program: the
+right choice on accelerators); an integer ``c`` maps over them ``c`` at a time with
+:func:`jax.lax.map` (``c = 1``: one after another, each exactly the single-run computation).
+``"auto"`` picks ``None`` on GPU/TPU and 1 on CPU, where vmapped per-run convolution weights
+become grouped convolutions that XLA:CPU runs slower than separate ones (measured with
+``experiments.bench_sweep``).
+
+**Structural settings** (model, mechanism, maze size, K, F, l_h, l_q) change shapes, so each
+combination is its own group and its own compiled program; programs are cached by
+configuration, so repeated groups (or a resumed sweep in the same process) compile once.
+Alternatives, and what they would cost:
+
+- *F by zero-masked kernels padded to the largest F*: every run then pays the largest F's
+  convolution cost (F=3 next to F=11 is 13x the recurrent-conv FLOPs), and the weight
+  initialisation (fan-in) and gradient clipping norm would differ from a standalone F run
+  unless masked with care, breaking run-for-run equality with standalone training.
+- *K by freezing the state after K steps*: every run pays the largest K's forward and
+  backward steps (K=5 next to K=30 is 6x), and activations for backprop scale with the
+  largest K; again only worth it when compile time dominates (very short runs, many K).
+- *One program per group* (chosen): a compile per group (seconds to tens of seconds on CPU,
+  reported per group as ``compile_seconds``), no wasted FLOPs, exact standalone equality.
+
+**Files** of ``out_dir``: ``spec.json``; ``groups/<group>/`` with ``history.jsonl`` (per epoch,
+per-run lists), ``checkpoints/`` (orbax, stacked state) and ``result.json`` (rows and
+curves, written when the group is done); ``results.jsonl`` (a row per run),
+``summary.json`` and ``summary.md`` (one row per configuration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from jgppn import checkpoint
+from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
+from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
+from jgppn.sweep_spec import Group, SweepSpec, SweepSpecError, run_hparams
+from jgppn.training import (
+    THRESHOLDS,
+    HParams,
+    TrainConfig,
+    TrainData,
+    check_data_matches,
+    check_hparams,
+    epochs_to_reach,
+    init_state,
+    num_params,
+    prepare_data,
+    run_epoch,
+    selected_model_metrics,
+)
+
+AXIS = "runs"
+# Per-run outputs that the summary averages over seeds.
+SUMMARY_METRICS = ("best_val_opt", "best_val_suc", "test_opt", "test_suc", "final_train_opt",
+                   "final_val_opt", "best_epoch")
+REACH_KEYS = tuple(f"epochs_to_{int(t * 100)}" for t in THRESHOLDS)
+CONFIG_KEYS = ("model", "mechanism", "size", "k", "f", "l_h", "l_q", "learning_rate",
+               "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
+EPOCH_METRICS = ("train_loss", "train_opt", "train_suc", "val_loss", "val_opt", "val_suc",
+                 "diverged")
+
+
+class SweepError(ValueError):
+    """A sweep directory that cannot be used as asked; the message says why."""
+
+
+# ----------------------------------------------------------------------------- placement
+
+def run_mesh(devices=None) -> Mesh:
+    """A 1-D mesh named ``"runs"`` over ``devices`` (default: all devices of all processes)."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.array(devices), (AXIS,))
+
+
+def resolve_chunk(chunk, mesh: Mesh) -> int | None:
+    """``chunk`` with ``"auto"`` resolved: vmap everything off CPU, one run at a time on CPU."""
+    if chunk == "auto":
+        return 1 if mesh.devices.flat[0].platform == "cpu" else None
+    if chunk is None or chunk == "all":
+        return None
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk must be 'auto', 'all', None or an integer >= 1, got {chunk!r}")
+    return chunk
+
+
+def padded_count(num_runs: int, mesh: Mesh) -> int:
+    """``num_runs`` rounded up to a multiple of the mesh's device count."""
+    return math.ceil(num_runs / mesh.size) * mesh.size
+
+
+def _pad_index(num_runs: int, mesh: Mesh) -> np.ndarray:
+    return np.array(list(range(num_runs)) + [0] * (padded_count(num_runs, mesh) - num_runs))
+
+
+def global_arrays(tree, mesh: Mesh, spec: P):
+    """Host arrays (the same on every process) as global arrays sharded by ``spec``."""
+    sharding = NamedSharding(mesh, spec)
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def to_host(tree):
+    """Numpy copies of (possibly multi-process) global arrays, whole on every process."""
+
+    def one(x):
+        if not isinstance(x, jax.Array) or x.is_fully_addressable:
+            return np.asarray(x)
+        from jax.experimental import multihost_utils  # gathers the other processes' shards
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+    return jax.tree.map(one, tree)
+
+
+def _sync(name: str) -> None:
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def _is_main() -> bool:
+    return jax.process_index() == 0
+
+
+# ----------------------------------------------------------------------------- programs
+
+def _over_runs(fn: Callable, chunk: int | None) -> Callable:
+    """``fn(*run_args, data)`` for one run -> the same over a leading run axis of run_args."""
+
+    def local(run_args, data):
+        one = lambda args: fn(*args, data)  # noqa: E731
+        n = jax.tree.leaves(run_args)[0].shape[0]
+        if chunk is None or chunk >= n:
+            return jax.vmap(one)(run_args)
+        return jax.lax.map(one, run_args, batch_size=None if chunk == 1 else chunk)
+
+    return local
+
+
+def _sharded(fn: Callable, mesh: Mesh, chunk: int | None) -> Callable:
+    """Jit of ``fn`` mapped over runs, the run axis sharded over ``mesh``, data replicated."""
+    mapped = jax.shard_map(_over_runs(fn, chunk), mesh=mesh, in_specs=(P(AXIS), P()),
+                           out_specs=P(AXIS), check_vma=False)
+    return jax.jit(mapped)
+
+
+def _train_one(config: TrainConfig, seed, hparams: HParams, data: TrainData):
+    """One whole run, as :func:`jgppn.training.make_train`'s ``train`` computes it."""
+    state = init_state(config, jax.random.key(seed), hparams, data.train)
+    state, history = jax.lax.scan(lambda s, _: run_epoch(config, s, hparams, data), state,
+                                  None, length=config.epochs)
+    history = history._asdict()
+    history["epochs_to_reach"] = epochs_to_reach(history["val_opt"])
+    history.update(selected_model_metrics(config, state, data))
+    return state, history
+
+
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """The compiled-on-first-use programs of one group configuration."""
+
+    init: Callable  # ((seeds, hparams), data) -> stacked TrainState
+    epoch: Callable  # ((state, hparams), data) -> (state, EpochMetrics)
+    final: Callable  # ((state, hparams), data) -> dict of selected-model metrics
+    train: Callable  # ((seeds, hparams), data) -> (state, history)
+
+
+@functools.lru_cache(maxsize=32)
+def programs(config: TrainConfig, mesh: Mesh, chunk: int | None) -> Programs:
+    """The run-axis programs of ``config`` on ``mesh`` (cached: one compile per shape)."""
+    return Programs(
+        init=_sharded(lambda seed, hp, data: init_state(config, jax.random.key(seed), hp,
+                                                        data.train), mesh, chunk),
+        epoch=_sharded(lambda state, hp, data: run_epoch(config, state, hp, data), mesh, chunk),
+        final=_sharded(lambda state, hp, data: selected_model_metrics(config, state, data),
+                       mesh, chunk),
+        train=_sharded(functools.partial(_train_one, config), mesh, chunk))
+
+
+def stack_hparams(hparams: HParams | list, num_runs: int) -> HParams:
+    """HParams of float32 arrays [num_runs]: from stacked arrays, scalars, or a list."""
+    if isinstance(hparams, list | tuple) and not isinstance(hparams, HParams):
+        hparams = HParams(*(np.array(v, np.float32) for v in zip(*hparams, strict=True)))
+    out = HParams(*(np.broadcast_to(np.asarray(v, np.float32), (num_runs,)).copy()
+                    for v in hparams))
+    check_hparams(out)
+    return out
+
+
+def sweep_train(config: TrainConfig, data: TrainData, seeds, hparams: HParams | None = None,
+                devices=None, chunk="auto"):
+    """Train ``len(seeds)`` runs at once: ``(state, history)`` with a leading run axis.
+
+    ``hparams`` fields are scalars (shared) or arrays [runs]. Run ``i`` equals
+    ``make_train(config, data)(jax.random.key(seeds[i]), hparams_i)`` to float tolerance.
+    The run axis is sharded over ``devices`` (default all); see the module doc for
+    ``chunk``. One pure program: nothing is written.
+    """
+    seeds = np.asarray(seeds, np.int32).reshape(-1)
+    mesh = run_mesh(devices)
+    hp = stack_hparams(HParams() if hparams is None else hparams, len(seeds))
+    index = _pad_index(len(seeds), mesh)
+    progs = programs(config, mesh, resolve_chunk(chunk, mesh))
+    run_args = global_arrays((seeds[index], jax.tree.map(lambda v: v[index], hp)), mesh, P(AXIS))
+    out = progs.train(run_args, global_arrays(to_host(data), mesh, P()))
+    if jax.process_count() > 1:
+        out = to_host(out)
+    return jax.tree.map(lambda x: x[: len(seeds)], out)
+
+
+# ----------------------------------------------------------------------------- datasets
+
+def dataset_path(spec: SweepSpec, mechanism: str, size: int) -> str:
+    """Where ``spec``'s dataset for ``(mechanism, size)`` is read (or cached once built).
+
+    The cache name is the one ``jgppn.cli`` uses, so single runs and sweeps share files.
+    """
+    if spec.data is not None:
+        return os.path.abspath(spec.data.format(mechanism=mechanism, size=size))
+    name = (f"{mechanism}_{size}x{size}_{spec.train_size}_{spec.valid_size}_"
+            f"{spec.test_size}_seed{spec.data_seed}.npz")
+    return os.path.abspath(os.path.join(spec.data_dir, name))
+
+
+def load_or_build_dataset(spec: SweepSpec, mechanism: str, size: int,
+                          progress: bool = True) -> Dataset:
+    """``spec``'s dataset: read from ``spec.data``, or from the cache, or built (and cached
+    by process 0; every process builds the same one from the same seed)."""
+    path = dataset_path(spec, mechanism, size)
+    if spec.data is not None or os.path.exists(path):
+        return load_dataset(path, mechanism=mechanism, size=size)
+    dataset = build_dataset(spec.data_seed, mechanism, size, spec.train_size, spec.valid_size,
+                            spec.test_size, progress=progress and _is_main())
+    if _is_main():
+        save_dataset(dataset, path)
+    return dataset
+
+
+# ----------------------------------------------------------------------------- summaries
+
+def _stats(values: list[float]) -> dict:
+    if not values:
+        return {"mean": None, "std": None, "n": 0}
+    array = np.asarray(values, np.float64)
+    std = float(array.std(ddof=1)) if len(array) > 1 else None
+    return {"mean": float(array.mean()), "std": std, "n": len(array)}
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """One entry per configuration (every key of ``CONFIG_KEYS``): mean and sample std
+    (ddof=1; None for one seed) over its seeds of each ``SUMMARY_METRICS`` value, computed
+    over the runs that did not diverge, and for each %Opt threshold the mean epoch over the
+    runs that reached it (with how many did)."""
+    configs: dict[tuple, list[dict]] = {}
+    for row in rows:
+        configs.setdefault(tuple(row[k] for k in CONFIG_KEYS), []).append(row)
+    out = []
+    for key, members in configs.items():
+        ok = [r for r in members if not r["diverged"]]
+        entry = dict(zip(CONFIG_KEYS, key, strict=True))
+        entry.update(seeds=[r["seed"] for r in members], num_runs=len(members),
+                     num_diverged=len(members) - len(ok))
+        for name in SUMMARY_METRICS:
+            entry[name] = _stats([r[name] for r in ok if r[name] is not None])
+        for name in REACH_KEYS:
+            reached = [r[name] for r in ok if r[name] > 0]
+            entry[name] = {**_stats(reached), "reached": len(reached)}
+        out.append(entry)
+    return out
+
+
+def _pm(stat: dict, scale: float = 100.0, digits: int = 1) -> str:
+    if stat["mean"] is None:
+        return "--"
+    text = f"{stat['mean'] * scale:.{digits}f}"
+    return text if stat["std"] is None else f"{text} ± {stat['std'] * scale:.{digits}f}"
+
+
+def summary_markdown(summary: list[dict], title: str = "Sweep summary") -> str:
+    """The summary as a markdown table (percentages; mean ± sample std over seeds)."""
+    varied = [k for k in ("learning_rate", "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
+              if len({e[k] for e in summary}) > 1 or k == "learning_rate"]
+    head = ["model", "mech", "size", "K", "F", "l_h", "l_q", *varied, "seeds", "diverged",
+            "val %Opt (best)", "test %Opt", "test %Suc", "final train %Opt",
+            "final val %Opt", "best epoch", "epochs to 90%", "epochs to 95%"]
+    lines = [f"# {title}", "", "Mean ± sample std over seeds (runs that did not diverge); "
+             "'epochs to' averages the runs that reached it (reached/ok runs).", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for e in summary:
+        ok = e["num_runs"] - e["num_diverged"]
+        reach = [f"{_pm(e[k], 1.0)} ({e[k]['reached']}/{ok})" for k in
+                 ("epochs_to_90", "epochs_to_95")]
+        cells = [e["model"], e["mechanism"], e["size"], e["k"], e["f"], e["l_h"],
+                 e["l_q"] if e["model"] != "gppn" else "-", *(f"{e[k]:g}" for k in varied),
+                 e["num_runs"], e["num_diverged"], _pm(e["best_val_opt"]), _pm(e["test_opt"]),
+                 _pm(e["test_suc"]), _pm(e["final_train_opt"]), _pm(e["final_val_opt"]),
+                 _pm(e["best_epoch"], 1.0), *reach]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- the driver
+
+@dataclasses.dataclass
+class SweepResult:
+    """What :func:`run_sweep` returns: a row per run, the summary, per-group curves."""
+
+    rows: list[dict]
+    summary: list[dict]
+    histories: dict[str, dict[str, np.ndarray]]  # group name -> metric -> [runs, epochs]
+    groups_run: list[str]  # groups trained (wholly or partly) in this call
+    groups_skipped: list[str]  # groups whose results were already on disk
+
+
+def _check_spec_file(out_dir: str, spec: SweepSpec, resume: bool) -> None:
+    path = os.path.join(out_dir, "spec.json")
+    if os.path.exists(path):
+        if not resume:
+            raise SweepError(f"{out_dir} already holds a sweep; pass resume (--resume) to "
+                             "continue it, or choose another output directory")
+        before = read_json(path)
+        now = spec.to_dict()
+        changed = [f"{k}: {before.get(k)!r} -> {now.get(k)!r}"
+                   for k in sorted(set(before) | set(now)) if before.get(k) != now.get(k)]
+        if changed:
+            raise SweepError(f"{out_dir} was started with a different spec ("
+                             f"{'; '.join(changed)}); resume needs the same spec")
+
+
+def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, resume: bool = False,
+              datasets: Mapping | Callable | None = None, devices=None, chunk="auto",
+              progress: bool = True, on_epoch: Callable | None = None,
+              on_group: Callable | None = None) -> SweepResult:
+    """Run every group of ``spec`` into ``out_dir``; see the module doc for the files.
+
+    ``datasets`` maps ``(mechanism, size)`` to a :class:`Dataset` (or is a callable of
+    those two); by default they are read or built as :func:`load_or_build_dataset` says.
+    ``resume=True`` continues a sweep of the same spec: finished groups are read back, a
+    group with a checkpoint continues from its last epoch. ``on_group(group, skipped)`` is
+    called before each group, ``on_epoch(group, epoch, row)`` after each epoch's files are
+    written (both for tests and progress hooks). All processes of a multi-process run call
+    this with the same arguments; process 0 writes the result files.
+    """
+    if not isinstance(spec, SweepSpec):
+        raise SweepSpecError(f"expected a SweepSpec, got {type(spec).__name__}")
+    out_dir = os.path.abspath(os.fspath(out_dir))
+    mesh = run_mesh(devices)
+    chunk = resolve_chunk(chunk, mesh)
+    _check_spec_file(out_dir, spec, resume)
+    _sync("jgppn-sweep-spec-checked")
+    if _is_main():
+        os.makedirs(out_dir, exist_ok=True)
+        write_json(os.path.join(out_dir, "spec.json"), spec.to_dict())
+
+    groups = spec.groups()
+    from tqdm.auto import tqdm
+
+    show = progress and _is_main()
+    bar = tqdm(total=len(groups), unit="group", desc=spec.name, disable=not show)
+    rows, histories, ran, skipped = [], {}, [], []
+    loaded_key, data = None, None
+    for group in groups:
+        gdir = os.path.join(out_dir, "groups", group.name)
+        result_path = os.path.join(gdir, "result.json")
+        if os.path.exists(result_path):
+            if on_group is not None:
+                on_group(group, True)
+            result = read_json(result_path)
+            skipped.append(group.name)
+        else:
+            if on_group is not None:
+                on_group(group, False)
+            if loaded_key != (group.mechanism, group.size):
+                data = _group_data(spec, group, datasets, progress)
+                loaded_key = (group.mechanism, group.size)
+            result = _run_group(spec, group, data, gdir, mesh, chunk, show, on_epoch)
+            ran.append(group.name)
+        rows.extend(result["runs"])
+        histories[group.name] = {k: np.asarray(v) for k, v in result["history"].items()}
+        bar.update(1)
+    bar.close()
+
+    summary = summarize(rows)
+    if _is_main():
+        with atomic_open(os.path.join(out_dir, "results.jsonl"), "w") as handle:
+            handle.writelines(json.dumps(r) + "\n" for r in rows)
+        write_json(os.path.join(out_dir, "summary.json"), summary)
+        with atomic_open(os.path.join(out_dir, "summary.md"), "w") as handle:
+            handle.write(summary_markdown(summary, f"Sweep {spec.name}"))
+    _sync("jgppn-sweep-done")
+    return SweepResult(rows, summary, histories, ran, skipped)
+
+
+def _group_data(spec: SweepSpec, group: Group, datasets, progress: bool):
+    if datasets is None:
+        dataset = load_or_build_dataset(spec, group.mechanism, group.size, progress)
+        where = dataset_path(spec, group.mechanism, group.size)
+    elif callable(datasets):
+        dataset, where = datasets(group.mechanism, group.size), "dataset"
+    else:
+        if (group.mechanism, group.size) not in datasets:
+            raise SweepError(f"no dataset given for mechanism {group.mechanism!r}, size "
+                             f"{group.size}")
+        dataset, where = datasets[(group.mechanism, group.size)], "dataset"
+    check_data_matches(spec.train_config(group), dataset, where)
+    if dataset.size != group.size:
+        raise SweepError(f"{where}: mazes are {dataset.size}x{dataset.size}, the group wants "
+                         f"{group.size}x{group.size}")
+    return {"arrays": prepare_data(dataset),
+            "sizes": (len(dataset.train), len(dataset.valid), len(dataset.test))}
+
+
+_COMPILED: dict = {}
+
+
+def _compiled_epoch(config, mesh, chunk, progs, state, hp, arrays):
+    """The compiled epoch program and its compile seconds (0 when already compiled)."""
+    key = (config, mesh, chunk, tuple((x.shape, x.dtype) for x in jax.tree.leaves(
+        (state, hp, arrays))))
+    if key not in _COMPILED:
+        start = time.perf_counter()
+        compiled = progs.epoch.lower((state, hp), arrays).compile()
+        _COMPILED[key] = (compiled, time.perf_counter() - start)
+        return _COMPILED[key]
+    return _COMPILED[key][0], 0.0
+
+
+def _metrics_row(epoch: int, metrics, keep: int, wall: float, mazes: int) -> dict:
+    host = to_host(metrics._asdict())
+    row = {"epoch": epoch}
+    for name in EPOCH_METRICS:
+        values = host[name][:keep]
+        row[name] = [bool(v) for v in values] if name == "diverged" else [float(v)
+                                                                           for v in values]
+    row["wall_seconds"] = wall
+    row["train_mazes_per_second"] = mazes * keep / wall
+    return row
+
+
+def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
+               chunk: int | None, show: bool, on_epoch) -> dict:
+    config = spec.train_config(group)
+    runs = spec.runs()
+    num = len(runs)
+    index = _pad_index(num, mesh)
+    seeds = np.array([r["seed"] for r in runs], np.int32)[index]
+    hp = stack_hparams([run_hparams(runs[i]) for i in index], len(index))
+    progs = programs(config, mesh, chunk)
+    arrays = global_arrays(to_host(data["arrays"]), mesh, P())
+    run_args = global_arrays((seeds, hp), mesh, P(AXIS))
+    hp_global = run_args[1]
+
+    state = progs.init(run_args, arrays)
+    history_path = os.path.join(gdir, "history.jsonl")
+    group_path = os.path.join(gdir, "group.json")
+    mgr = checkpoint.manager(os.path.join(gdir, "checkpoints"))
+    rows: list[dict] = []
+    if checkpoint.latest_step(mgr) is not None:
+        before = read_json(group_path) if os.path.exists(group_path) else {}
+        if before.get("padded_runs", len(index)) != len(index):
+            raise SweepError(f"{gdir}: checkpointed with {before['padded_runs']} padded runs "
+                             f"on {before.get('devices')} devices; now {len(index)} on "
+                             f"{mesh.size}: resume a group on the same number of devices")
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype,
+                                                               sharding=x.sharding), state)
+        try:
+            state = mgr.restore(mgr.latest_step(),
+                                args=checkpoint.ocp.args.StandardRestore(abstract))
+        except Exception as err:  # orbax raises many types for damaged or mismatched files
+            raise checkpoint.CheckpointError(
+                f"{mgr.directory}: cannot restore the sweep state ({type(err).__name__}: "
+                f"{str(err)[:300]})") from None
+        done = int(to_host(state.epoch)[0])
+        if os.path.exists(history_path):
+            rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done]
+    if _is_main():
+        os.makedirs(gdir, exist_ok=True)
+        write_json(group_path, {"group": group.as_dict(), "runs": runs, "devices": mesh.size,
+                                "padded_runs": len(index)})
+        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
+            handle.writelines(json.dumps(r) + "\n" for r in rows)
+
+    epoch_fn, compile_seconds = _compiled_epoch(config, mesh, chunk, progs, state, hp_global,
+                                                arrays)
+    n_train = data["sizes"][0]
+    mazes = (n_train // config.batch_size) * config.batch_size
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=config.epochs, initial=int(to_host(state.epoch)[0]), unit="epoch",
+               desc=group.name, leave=False, disable=not show)
+    while True:
+        host = to_host((state.epoch, state.diverged))
+        epoch, diverged = int(host[0][0]), host[1][:num]
+        if epoch >= config.epochs or diverged.all():
+            break
+        tic = time.perf_counter()
+        state, metrics = epoch_fn((state, hp_global), arrays)
+        jax.block_until_ready(state)
+        row = _metrics_row(epoch + 1, metrics, num, time.perf_counter() - tic, mazes)
+        if _is_main():
+            append_jsonl(history_path, row)
+        checkpoint.save(mgr, epoch + 1, state)
+        rows.append(row)
+        bar.set_postfix(val_opt=f"{np.mean(row['val_opt']):.3f}",
+                        diverged=sum(row["diverged"]))
+        bar.update(1)
+        if on_epoch is not None:
+            on_epoch(group, epoch + 1, row)
+    bar.close()
+    mgr.close()
+
+    final = to_host(progs.final((state, hp_global), arrays))
+    host_state = to_host({"best_epoch": state.best_epoch, "diverged": state.diverged,
+                          "epoch": state.epoch})
+    curves = {name: np.array([r[name] for r in rows]).T.reshape(num, len(rows))
+              for name in EPOCH_METRICS}
+    reach = np.asarray(epochs_to_reach(curves["val_opt"])) if rows else -np.ones((num, 4),
+                                                                               np.int32)
+    walls = [r["wall_seconds"] for r in rows]
+    n_params = num_params(config, data["arrays"].train)
+    out_rows = []
+    for i, run in enumerate(runs):
+        row = {"group": group.name, **group.as_dict(), **run, "run": i,
+               "optimizer": spec.optimizer, "epochs": config.epochs,
+               "batch_size": config.batch_size, "train_size": n_train,
+               "epochs_done": int(host_state["epoch"][i]),
+               "diverged": bool(host_state["diverged"][i]),
+               "best_epoch": int(host_state["best_epoch"][i]),
+               **{k: float(v[i]) for k, v in final.items()},
+               "final_train_opt": float(curves["train_opt"][i, -1]) if rows else None,
+               "final_val_opt": float(curves["val_opt"][i, -1]) if rows else None,
+               **{k: int(reach[i, j]) for j, k in enumerate(REACH_KEYS)},
+               "num_params": n_params}
+        out_rows.append(row)
+    result = {"group": group.as_dict(), "runs": out_rows,
+              "history": {k: v.tolist() for k, v in curves.items()},
+              "compile_seconds": compile_seconds, "devices": mesh.size,
+              "padded_runs": len(index), "chunk": chunk,
+              "train_mazes_per_second": (mazes * num * len(walls) / sum(walls)
+                                         if walls else None)}
+    if _is_main():
+        write_json(os.path.join(gdir, "result.json"), result)
+    _sync(f"jgppn-sweep-group-{group.name}")
+    return result

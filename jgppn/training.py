@@ -1,0 +1,341 @@
+"""Training and evaluation of planners as pure, jit-compiled functions.
+
+``train = make_train(config, data)`` gives ``train(key, hparams) -> (state, history)``: init,
+``config.epochs`` epochs (each a ``lax.scan`` over shuffled batches, shuffling by key inside
+jit, then a full evaluation on the validation split), best-by-validation %Opt selection and
+the test metrics of the selected model. It is one pure function of the key and the float
+hyperparameters, so ``jax.vmap(train)(keys, hparams)`` trains many runs at once.
+
+The test split never selects or overwrites a model (the original's final pass could).
+
+Defaults are the original's: RMSprop (lr 1e-3, decay 0.99, eps 1e-6 outside the square root,
+no momentum), gradient clipping to global norm 40, batch 32, 30 epochs, the last incomplete
+batch dropped, cross-entropy over all B*O*S*S states (``mask_walls`` averages over free
+states only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jgppn.data import Dataset, Split
+from jgppn.mechanisms import get_mechanism
+from jgppn.metrics import _policy_distances, actions_from_logits, metrics_from_distances
+from jgppn.models import PlannerConfig, count_params, make_planner
+from jgppn.planning import _optimal_distances
+
+OPTIMIZERS = ("rmsprop", "adam", "sgd")
+THRESHOLDS = (0.5, 0.75, 0.9, 0.95)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Static settings of a training run (shapes, loop lengths, choices)."""
+
+    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
+    epochs: int = 30
+    batch_size: int = 32
+    optimizer: str = "rmsprop"
+    mask_walls: bool = False
+    eval_batch_size: int = 128
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "eval_batch_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"unknown optimizer {self.optimizer!r}; expected one of "
+                             f"{OPTIMIZERS}")
+
+
+class HParams(NamedTuple):
+    """Float hyperparameters: traced values, so a sweep can vmap over them."""
+
+    learning_rate: jax.Array | float = 1e-3
+    max_grad_norm: jax.Array | float = 40.0
+    rmsprop_decay: jax.Array | float = 0.99
+    rmsprop_eps: jax.Array | float = 1e-6
+
+
+def check_hparams(hparams: HParams) -> HParams:
+    """The same hparams as float32 arrays, or a ValueError naming a bad value."""
+    for name, value in hparams._asdict().items():
+        array = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(array)) or np.any(array <= 0):
+            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        if name == "rmsprop_decay" and np.any(array >= 1):
+            raise ValueError(f"rmsprop_decay must be < 1, got {value!r}")
+    return HParams(*(jnp.asarray(v, jnp.float32) for v in hparams))
+
+
+class SplitArrays(NamedTuple):
+    """A split on the device: mazes, goal maps, actions (uint8) and optimal distances."""
+
+    mazes: jax.Array  # uint8 [N, S, S]
+    goal_maps: jax.Array  # uint8 [N, O, S, S]
+    actions: jax.Array  # uint8 [N, O, S, S]
+    distances: jax.Array  # int32 [N, O, S, S]
+
+
+class TrainData(NamedTuple):
+    train: SplitArrays
+    valid: SplitArrays
+    test: SplitArrays
+
+
+def split_arrays(mechanism, split: Split, chunk: int = 2048) -> SplitArrays:
+    """Move a split to the device with its optimal distances (computed in chunks)."""
+    mech = get_mechanism(mechanism)
+    mazes, maps = jnp.asarray(split.mazes), jnp.asarray(split.goal_maps)
+    parts = [_optimal_distances(mech, mazes[i:i + chunk], maps[i:i + chunk])
+             for i in range(0, len(split), chunk)]
+    distances = jnp.concatenate(parts) if parts else jnp.zeros(maps.shape, jnp.int32)
+    return SplitArrays(mazes, maps, jnp.asarray(split.actions), distances)
+
+
+def prepare_data(dataset: Dataset) -> TrainData:
+    """All three splits of ``dataset`` as :class:`SplitArrays`."""
+    return TrainData(*(split_arrays(dataset.mechanism, dataset.split(name))
+                       for name in ("train", "valid", "test")))
+
+
+def check_data_matches(config: TrainConfig, dataset: Dataset, path: str = "dataset") -> None:
+    """A ValueError if the dataset's mechanism or size cannot feed this configuration."""
+    planner = config.planner
+    if dataset.mechanism != planner.mechanism:
+        raise ValueError(f"{path} is a {dataset.mechanism!r} dataset but the model is "
+                         f"configured for {planner.mechanism!r}")
+    if len(dataset.train) < config.batch_size:
+        raise ValueError(f"{path} has {len(dataset.train)} training mazes, fewer than one "
+                         f"batch of {config.batch_size}")
+    if len(dataset.valid) == 0:
+        raise ValueError(f"{path} has an empty validation split: nothing to select a model by")
+
+
+class TrainState(NamedTuple):
+    """Everything a run needs to continue: a checkpoint is exactly this."""
+
+    params: dict
+    opt_state: optax.OptState
+    best_params: dict
+    best_val_opt: jax.Array  # float32 []
+    best_epoch: jax.Array  # int32 [], 1-based epoch of best_params; -1 before any
+    epoch: jax.Array  # int32 [], epochs done
+    key: jax.Array  # uint32 key data (raw, so checkpoints need no typed-key support)
+    diverged: jax.Array  # bool []
+
+
+class EpochMetrics(NamedTuple):
+    """One epoch: means over its mazes (train: the batches seen, before each update)."""
+
+    train_loss: jax.Array
+    train_opt: jax.Array
+    train_suc: jax.Array
+    val_loss: jax.Array
+    val_opt: jax.Array
+    val_suc: jax.Array
+    diverged: jax.Array
+
+
+def make_optimizer(config: TrainConfig, hparams: HParams) -> optax.GradientTransformation:
+    """Global-norm clipping, then the configured optimizer at the (traced) learning rate."""
+    if config.optimizer == "rmsprop":
+        inner = optax.rmsprop(hparams.learning_rate, decay=hparams.rmsprop_decay,
+                              eps=hparams.rmsprop_eps, eps_in_sqrt=False)
+    elif config.optimizer == "adam":
+        inner = optax.adam(hparams.learning_rate)
+    else:
+        inner = optax.sgd(hparams.learning_rate)
+    return optax.chain(optax.clip_by_global_norm(hparams.max_grad_norm), inner)
+
+
+def cross_entropy(logits, actions, mazes, mask_walls: bool):
+    """Mean cross-entropy of logits [B, A, O, S, S] against action labels [B, O, S, S]."""
+    log_probs = jax.nn.log_softmax(logits, axis=1)
+    picked = jnp.take_along_axis(log_probs, actions[:, None].astype(jnp.int32), axis=1)[:, 0]
+    if not mask_walls:
+        return -picked.mean()
+    free = jnp.broadcast_to((mazes > 0)[:, None], picked.shape)
+    return -(picked * free).sum() / jnp.maximum(free.sum(), 1)
+
+
+def _take(split: SplitArrays, index) -> SplitArrays:
+    return SplitArrays(*(a[index] for a in split))
+
+
+def _batch_metrics(mechanism, batch: SplitArrays, logits):
+    achieved = _policy_distances(mechanism, batch.mazes, batch.goal_maps,
+                                 actions_from_logits(logits))
+    return metrics_from_distances(batch.mazes, batch.distances, achieved)
+
+
+def init_state(config: TrainConfig, key: jax.Array, hparams: HParams, sample) -> TrainState:
+    """Fresh parameters and optimizer state; ``sample`` is a SplitArrays to shape the init."""
+    model = make_planner(config.planner)
+    init_key, run_key = jax.random.split(key)
+    mazes, maps = sample.mazes[:1], sample.goal_maps[:1]
+    params = model.init(init_key, mazes, maps)["params"]
+    opt_state = make_optimizer(config, hparams).init(params)
+    return TrainState(params, opt_state, params, jnp.float32(-1.0), jnp.int32(-1),
+                      jnp.int32(0), jax.random.key_data(run_key), jnp.bool_(False))
+
+
+def evaluate_params(config: TrainConfig, params, split: SplitArrays):
+    """(loss, %Opt, %Suc) means over all mazes of ``split``, in fixed-size batches.
+
+    The last batch is padded by repeating mazes and the padding is weighted out, so every
+    maze counts once whatever the batch size.
+    """
+    model = make_planner(config.planner)
+    mech = config.planner.mechanism
+    n = split.mazes.shape[0]
+    size = min(config.eval_batch_size, n)
+    num_batches = -(-n // size)
+    index = jnp.arange(num_batches * size) % n
+    weight = (jnp.arange(num_batches * size) < n).astype(jnp.float32).reshape(num_batches, size)
+
+    def one(args):
+        idx, w = args
+        batch = _take(split, idx)
+        logits = model.apply({"params": params}, batch.mazes, batch.goal_maps)
+        per_maze_loss = jax.vmap(lambda lg, a, m: cross_entropy(
+            lg[None], a[None], m[None], config.mask_walls))(logits, batch.actions, batch.mazes)
+        m = _batch_metrics(get_mechanism(mech), batch, logits)
+        return jnp.stack([(per_maze_loss * w).sum(), (m.optimal * w).sum(),
+                          (m.success * w).sum()])
+
+    sums = jax.lax.map(one, (index.reshape(num_batches, size), weight)).sum(axis=0)
+    return sums[0] / n, sums[1] / n, sums[2] / n
+
+
+def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
+              data: TrainData) -> tuple[TrainState, EpochMetrics]:
+    """One epoch of training and the validation pass; pure (jit it with config static)."""
+    model = make_planner(config.planner)
+    tx = make_optimizer(config, hparams)
+    mech = get_mechanism(config.planner.mechanism)
+    key = jax.random.wrap_key_data(state.key)
+    key, shuffle_key = jax.random.split(key)
+    n = data.train.mazes.shape[0]
+    num_batches = n // config.batch_size
+    order = jax.random.permutation(shuffle_key, n)[: num_batches * config.batch_size]
+
+    def loss_fn(params, batch):
+        logits = model.apply({"params": params}, batch.mazes, batch.goal_maps)
+        return cross_entropy(logits, batch.actions, batch.mazes, config.mask_walls), logits
+
+    def step(carry, index):
+        params, opt_state = carry
+        batch = _take(data.train, index)
+        (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        m = _batch_metrics(mech, batch, jax.lax.stop_gradient(logits))
+        return (optax.apply_updates(params, updates), opt_state), jnp.stack(
+            [loss, m.optimal.mean(), m.success.mean()])
+
+    (params, opt_state), per_batch = jax.lax.scan(
+        step, (state.params, state.opt_state),
+        order.reshape(num_batches, config.batch_size))
+    train_loss, train_opt, train_suc = per_batch.mean(axis=0)
+    val_loss, val_opt, val_suc = evaluate_params(config, params, data.valid)
+
+    finite = jnp.isfinite(train_loss) & jnp.isfinite(val_loss) & jnp.all(jnp.stack(
+        [jnp.all(jnp.isfinite(p)) for p in jax.tree.leaves(params)]))
+    diverged = state.diverged | ~finite
+    improved = ~diverged & (val_opt > state.best_val_opt)
+    best_params = jax.tree.map(lambda new, old: jnp.where(improved, new, old), params,
+                               state.best_params)
+    new_state = TrainState(
+        params, opt_state, best_params,
+        jnp.where(improved, val_opt, state.best_val_opt),
+        jnp.where(improved, state.epoch + 1, state.best_epoch).astype(jnp.int32),
+        state.epoch + 1, jax.random.key_data(key), diverged)
+    return new_state, EpochMetrics(train_loss, train_opt, train_suc, val_loss, val_opt,
+                                   val_suc, diverged)
+
+
+def epochs_to_reach(val_opt, thresholds=THRESHOLDS):
+    """1-based epoch at which validation %Opt first reaches each threshold, -1 if never.
+
+    ``val_opt`` is [..., epochs]; returns int32 [..., len(thresholds)].
+    """
+    val_opt = jnp.asarray(val_opt)
+    reached = val_opt[..., None, :] >= jnp.asarray(thresholds)[:, None]
+    first = jnp.argmax(reached, axis=-1) + 1
+    return jnp.where(reached.any(axis=-1), first, -1).astype(jnp.int32)
+
+
+def selected_model_metrics(config: TrainConfig, state: TrainState, data: TrainData) -> dict:
+    """Validation and test (loss, %Opt, %Suc) of the selected (best-by-validation) model."""
+    val = evaluate_params(config, state.best_params, data.valid)
+    test = evaluate_params(config, state.best_params, data.test)
+    return {"best_val_loss": val[0], "best_val_opt": val[1], "best_val_suc": val[2],
+            "test_loss": test[0], "test_opt": test[1], "test_suc": test[2]}
+
+
+@partial(jax.jit, static_argnames="config")
+def _train(config: TrainConfig, key, hparams: HParams, data: TrainData):
+    state = init_state(config, key, hparams, data.train)
+
+    def epoch(state, _):
+        return run_epoch(config, state, hparams, data)
+
+    state, history = jax.lax.scan(epoch, state, None, length=config.epochs)
+    history = history._asdict()
+    history["epochs_to_reach"] = epochs_to_reach(history["val_opt"])
+    history.update(selected_model_metrics(config, state, data))
+    return state, history
+
+
+def make_train(config: TrainConfig, data: TrainData):
+    """``train(key, hparams) -> (state, history)``, pure and jit-compiled.
+
+    ``history`` maps names to arrays: per epoch ``train_loss``, ``train_opt``, ``train_suc``,
+    ``val_loss``, ``val_opt``, ``val_suc``, ``diverged`` ([epochs]); ``epochs_to_reach``
+    ([4], for 50/75/90/95 %Opt); and the selected model's ``best_val_*`` and ``test_*``.
+    The data is passed to the compiled program as an argument, not baked into it.
+    """
+
+    def train(key, hparams: HParams = HParams()):
+        return _train(config, key, HParams(*(jnp.asarray(v, jnp.float32) for v in hparams)),
+                      data)
+
+    return train
+
+
+@partial(jax.jit, static_argnames="config")
+def jit_run_epoch(config, state, hparams, data):
+    """:func:`run_epoch`, compiled (the per-epoch driver's unit)."""
+    return run_epoch(config, state, hparams, data)
+
+
+@partial(jax.jit, static_argnames="config")
+def jit_init_state(config, key, hparams, sample):
+    return init_state(config, key, hparams, sample)
+
+
+@partial(jax.jit, static_argnames="config")
+def jit_selected_model_metrics(config, state, data):
+    return selected_model_metrics(config, state, data)
+
+
+@partial(jax.jit, static_argnames="config")
+def jit_evaluate(config, params, split):
+    return evaluate_params(config, params, split)
+
+
+def num_params(config: TrainConfig, sample: SplitArrays) -> int:
+    """Parameter count of ``config``'s planner for maps shaped like ``sample``."""
+    model = make_planner(config.planner)
+    shapes = jax.eval_shape(lambda: model.init(jax.random.key(0), sample.mazes[:1],
+                                               sample.goal_maps[:1]))
+    return count_params(shapes["params"])

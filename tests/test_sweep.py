@@ -1,0 +1,340 @@
+"""Sweeps: spec validation, vmapped == standalone, per-run divergence, resume, devices."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import seed_sensitivity as seed_cli
+from experiments import sweep as sweep_cli
+from jgppn import sweep as sweep_lib
+from jgppn.data import build_dataset, save_dataset
+from jgppn.sweep import SweepError, run_sweep, summarize, sweep_train
+from jgppn.sweep_spec import SweepSpec, SweepSpecError
+from jgppn.training import HParams, make_train, prepare_data
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+WORKER = os.path.join(ROOT, "tests", "sweep_two_process_worker.py")
+# Tiny VIN on 7x7 mazes; lr 1e30 diverges in the first epoch.
+SPEC = dict(models=["vin"], sizes=[7], ks=[4], fs=[3], l_hs=[8], l_qs=[8], seeds=3,
+            learning_rates=[3e-3, 1e30], epochs=2, batch_size=16, eval_batch_size=32,
+            train_size=64, valid_size=24, test_size=24)
+NUMERIC = ("best_val_loss", "best_val_opt", "best_val_suc", "test_loss", "test_opt",
+           "test_suc", "final_train_opt", "final_val_opt")
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return build_dataset(0, "news", 7, 64, 24, 24, batch_size=128, progress=False)
+
+
+@pytest.fixture(scope="module")
+def data(dataset):
+    return prepare_data(dataset)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return SweepSpec.from_dict(SPEC)
+
+
+@pytest.fixture(scope="module")
+def config(spec):
+    return spec.train_config(spec.groups()[0])
+
+
+@pytest.fixture(scope="module")
+def standalone(config, data):
+    """{(seed, lr): history} of the standalone make_train runs."""
+    train = make_train(config, data)
+    out = {}
+    for seed in (0, 1, 2):
+        for lr in (3e-3, 1e-2, 1e30):
+            state, history = train(jax.random.key(seed), HParams(learning_rate=lr))
+            out[(seed, lr)] = {k: np.asarray(v) for k, v in history.items()}
+            out[(seed, lr)]["best_epoch"] = int(state.best_epoch)
+    return out
+
+
+@pytest.fixture(scope="module")
+def swept(spec, dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "run"
+    return out, run_sweep(spec, out, datasets={("news", 7): dataset}, progress=False)
+
+
+# ------------------------------------------------------------------------------ spec
+
+
+def test_spec_grid_groups_and_runs():
+    spec = SweepSpec.from_dict({"models": ["vin", "gppn"], "ks": {"vin": [5, 10], "gppn": [5]},
+                                "fs": [3, 5], "l_qs": [8, 16], "seeds": 3,
+                                "learning_rates": [1e-3, 5e-3]})
+    groups = spec.groups()
+    # VIN: 2 K x 2 F x 2 l_q; GPPN: 1 K x 2 F (l_q collapsed: GPPN has none)
+    assert len(groups) == 8 + 2
+    assert len({g.name for g in groups}) == len(groups)
+    assert {g.l_q for g in groups if g.model == "gppn"} == {8}
+    runs = spec.runs()
+    assert len(runs) == 6 and [r["seed"] for r in runs[:3]] == [0, 1, 2]
+    assert runs[3]["learning_rate"] == 5e-3
+    assert SweepSpec.from_dict(spec.to_dict()) == spec
+    assert SweepSpec.from_dict({"mechanisms": "differential_drive"}).mechanisms == ("diffdrive",)
+
+
+@pytest.mark.parametrize("raw, match", [
+    ({"modles": ["vin"]}, "unknown key.*modles"),
+    ({"ks": []}, "ks=\\[\\]: empty grid"),
+    ({"learning_rates": [1e-3, 0.0]}, "learning_rates.*out of range"),
+    ({"learning_rates": [-1e-3]}, "learning_rates.*out of range"),
+    ({"learning_rates": [float("nan")]}, "learning_rates.*out of range"),
+    ({"fs": [3, 4]}, "fs=\\[3, 4\\]: 4 is even"),
+    ({"ks": [0]}, "ks=\\[0\\]: 0 is below the minimum 1"),
+    ({"models": ["vin", "resnet"]}, "unknown model 'resnet'"),
+    ({"mechanisms": ["hex"]}, "unknown mechanism 'hex'"),
+    ({"seeds": 0}, "seeds=0: a seed count must be >= 1"),
+    ({"seeds": [1, 1]}, "seeds.*duplicate"),
+    ({"rmsprop_decays": [1.0]}, "rmsprop_decays.*out of range"),
+    ({"sizes": [3]}, "sizes=\\[3\\]"),
+    ({"optimizer": "lbfgs"}, "optimizer='lbfgs'"),
+    ({"epochs": 0}, "epochs=0"),
+    ({"fs": {"vin": [3]}}, "fs=.*models \\['vin'\\] are not in models"),
+    ({"models": ["vin", "gppn"], "ks": {"vin": [3]}}, "no values for models \\['gppn'\\]"),
+    ({"train_size": 8}, "train_size=8: must be an integer >= 32"),
+    ({"data": "x_{nope}.npz"}, "data=.*only \\{mechanism\\} and \\{size\\}"),
+])
+def test_bad_specs_raise_one_clear_error(raw, match):
+    with pytest.raises(SweepSpecError, match=match):
+        SweepSpec.from_dict(raw)
+
+
+def test_bad_spec_file_and_cli_fail_before_compiling(tmp_path, monkeypatch, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(SweepSpecError, match="not valid JSON"):
+        SweepSpec.from_file(bad)
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the sweep started despite a bad spec")
+
+    monkeypatch.setattr(sweep_lib, "run_sweep", must_not_run)
+    monkeypatch.setattr(sweep_lib, "programs", must_not_run)
+    assert sweep_cli.main(["--models", "vin", "--fs", "4", "--out", str(tmp_path / "o")]) == 2
+    assert "fs=[4]: 4 is even" in capsys.readouterr().err
+    assert sweep_cli.main(["--ks", "vin=5", "--ks", "7", "--out", str(tmp_path / "o")]) == 2
+    assert "mix of per-model" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------------------ equality
+
+
+def _assert_history_close(got: dict, want: dict, context):
+    for name, value in want.items():
+        if name == "best_epoch":
+            continue
+        np.testing.assert_allclose(np.asarray(got[name]), value, rtol=1e-5, atol=1e-6,
+                                   err_msg=f"{context}: {name}")
+
+
+def test_sweep_train_vmapped_equals_standalone(config, data, standalone):
+    seeds = [0, 1, 2, 0]
+    lrs = np.array([3e-3, 3e-3, 1e-2, 1e30], np.float32)
+    state, history = sweep_train(config, data, seeds, HParams(learning_rate=lrs), chunk="all")
+    assert np.asarray(history["val_opt"]).shape == (4, config.epochs)
+    for i, (seed, lr) in enumerate(zip(seeds, (3e-3, 3e-3, 1e-2, 1e30), strict=True)):
+        want = standalone[(seed, lr)]
+        _assert_history_close({k: np.asarray(v)[i] for k, v in history.items()}, want,
+                              f"run {i}")
+        assert int(np.asarray(state.best_epoch)[i]) == want["best_epoch"]
+    assert bool(np.asarray(state.diverged)[3]) and not np.asarray(state.diverged)[:3].any()
+
+
+def test_driver_equals_standalone_and_divergence_stays_per_run(swept, standalone):
+    out, result = swept
+    rows = result.rows
+    assert len(rows) == 6 and result.groups_run == [rows[0]["group"]]
+    for row in rows:
+        want = standalone[(row["seed"], row["learning_rate"])]
+        assert row["diverged"] == bool(want["diverged"][-1])
+        assert row["diverged"] == (row["learning_rate"] == 1e30)
+        assert row["epochs_done"] == 2  # the group ran on although half of it diverged
+        assert row["best_epoch"] == want["best_epoch"]
+        for name in ("best_val_opt", "test_opt", "test_suc", "best_val_loss", "test_loss"):
+            assert row[name] == pytest.approx(float(want[name]), rel=1e-5, abs=1e-6), name
+        assert [row[f"epochs_to_{t}"] for t in (50, 75, 90, 95)] == list(want["epochs_to_reach"])
+        if not row["diverged"]:
+            assert all(np.isfinite(row[n]) for n in NUMERIC)
+    history = result.histories[rows[0]["group"]]
+    for i, row in enumerate(rows):
+        want = standalone[(row["seed"], row["learning_rate"])]
+        np.testing.assert_allclose(history["val_opt"][i], want["val_opt"], rtol=1e-5,
+                                   atol=1e-6)
+        np.testing.assert_allclose(history["train_loss"][i], want["train_loss"], rtol=1e-5)
+    on_disk = [json.loads(line) for line in open(out / "results.jsonl")]
+    assert on_disk == json.loads(json.dumps(rows))
+    assert "±" in (out / "summary.md").read_text()
+
+
+def test_summary_mean_and_std_against_numpy(swept):
+    _, result = swept
+    rows = [dict(r) for r in result.rows[:3]]
+    rows[1]["test_opt"], rows[2]["test_opt"] = 0.25, 0.75
+    rows.append({**rows[0], "seed": 9, "test_opt": 0.0, "diverged": True})
+    (entry,) = [e for e in summarize(rows)]
+    values = np.array([rows[0]["test_opt"], 0.25, 0.75])
+    assert entry["test_opt"]["mean"] == pytest.approx(values.mean())
+    assert entry["test_opt"]["std"] == pytest.approx(values.std(ddof=1))
+    assert entry["num_runs"] == 4 and entry["num_diverged"] == 1
+    assert entry["seeds"] == [0, 1, 2, 9]
+    finals = np.array([r["final_val_opt"] for r in rows[:3]])
+    assert entry["final_val_opt"]["std"] == pytest.approx(finals.std(ddof=1))
+    (diverged,) = [e for e in result.summary if e["learning_rate"] == 1e30]
+    assert diverged["num_diverged"] == 3 and diverged["test_opt"]["mean"] is None
+
+
+# ------------------------------------------------------------------------------ resume
+
+
+def test_resume_continues_a_killed_group_and_skips_finished_ones(spec, dataset, swept,
+                                                                  tmp_path):
+    datasets = {("news", 7): dataset}
+
+    class Killed(Exception):
+        pass
+
+    def kill(group, epoch, row):
+        if epoch == 1:
+            raise Killed
+
+    with pytest.raises(Killed):
+        run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, on_epoch=kill)
+    gdir = tmp_path / "s" / "groups" / spec.groups()[0].name
+    assert not (gdir / "result.json").exists() and (gdir / "checkpoints").is_dir()
+    with pytest.raises(SweepError, match="already holds a sweep"):
+        run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False)
+    with pytest.raises(SweepError, match="different spec.*epochs: 2 -> 3"):
+        run_sweep(spec.replace(epochs=3), tmp_path / "s", datasets=datasets, progress=False,
+                  resume=True)
+
+    seen, epochs = [], []
+
+    def resume():
+        return run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, resume=True,
+                         on_group=lambda g, skipped: seen.append(skipped),
+                         on_epoch=lambda g, e, row: epochs.append(e))
+
+    resumed = resume()
+    assert seen == [False] and epochs == [2]  # only the epoch after the checkpoint ran again
+    for got, want in zip(resumed.rows, swept[1].rows, strict=True):
+        for name in (*NUMERIC, "best_epoch", "diverged", "seed", "learning_rate"):
+            assert got[name] == pytest.approx(want[name], rel=1e-6, abs=1e-7), name
+    lines = [json.loads(x) for x in open(gdir / "history.jsonl")]
+    assert [r["epoch"] for r in lines] == [1, 2]
+
+    mtime = (gdir / "result.json").stat().st_mtime_ns
+    again = resume()  # the finished group is read back, not run: no epoch, same file
+    assert seen == [False, True] and epochs == [2]
+    assert again.groups_skipped == [spec.groups()[0].name] and again.groups_run == []
+    assert (gdir / "result.json").stat().st_mtime_ns == mtime
+    assert again.rows == resumed.rows
+
+
+# ------------------------------------------------------------------------------ devices
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_four_devices_and_two_processes_match_one_device(spec, dataset, swept, tmp_path):
+    """4 forced CPU devices in one process, and 2 processes joined by jax.distributed
+    (2 devices each), give the 1-device rows; the 6 runs are padded to 8 on 4 devices."""
+    spec_path, data_path = tmp_path / "spec.json", tmp_path / "data.npz"
+    spec_path.write_text(json.dumps(spec.to_dict()))
+    save_dataset(dataset, data_path)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": ROOT}
+    env.pop("XLA_FLAGS", None)
+    address = f"127.0.0.1:{_free_port()}"
+    base = [sys.executable, WORKER, str(spec_path), str(data_path)]
+    procs = {
+        "four": [subprocess.Popen(base + [str(tmp_path / "four"), "4"], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)],
+        "two": [subprocess.Popen(base + [str(tmp_path / "two"), "2", address, "2", str(i)],
+                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True) for i in (0, 1)],
+    }
+    deadline = time.monotonic() + 240
+    logs = {}
+    try:
+        for name, group in procs.items():
+            for i, proc in enumerate(group):
+                out, _ = proc.communicate(timeout=max(1, deadline - time.monotonic()))
+                logs[f"{name}{i}"] = out
+                assert proc.returncode == 0, f"{name} process {i} failed:\n{out[-3000:]}"
+    finally:
+        for group in procs.values():
+            for proc in group:
+                if proc.poll() is None:
+                    proc.kill()
+    assert "devices 4 rows 6" in logs["four0"]
+    assert "process 1/2 devices 4 rows 6" in logs["two1"]
+    four = json.loads((tmp_path / "four" / "groups" / swept[1].rows[0]["group"] /
+                       "result.json").read_text())
+    assert four["devices"] == 4 and four["padded_runs"] == 8
+    for name in ("four", "two"):
+        rows = [json.loads(x) for x in open(tmp_path / name / "results.jsonl")]
+        assert len(rows) == 6
+        for got, want in zip(rows, swept[1].rows, strict=True):
+            for key in (*NUMERIC, "best_epoch", "diverged", "seed", "learning_rate"):
+                assert got[key] == pytest.approx(want[key], rel=1e-5, abs=1e-6), (name, key)
+
+
+# ------------------------------------------------------------------------------ commands
+
+
+def test_sweep_command_writes_results_and_summary(dataset, swept, tmp_path, capsys):
+    path = tmp_path / "data.npz"
+    save_dataset(dataset, path)
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(json.dumps({k: v for k, v in SPEC.items() if k != "seeds"}))
+    args = [str(spec_file), "--seeds", "3", "--data", str(path), "--out",
+            str(tmp_path / "out"), "--quiet"]
+    assert sweep_cli.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "| vin | news | 7 | 4 | 3 |" in printed and "6 runs in 1 groups" in printed
+    rows = [json.loads(x) for x in open(tmp_path / "out" / "results.jsonl")]
+    assert [r["test_opt"] for r in rows] == pytest.approx([r["test_opt"] for r in swept[1].rows],
+                                                          rel=1e-6)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [e["num_runs"] for e in summary] == [3, 3]
+    assert sweep_cli.main(args) == 2  # the directory holds a sweep: --resume needed
+    assert "already holds a sweep" in capsys.readouterr().err
+    assert sweep_cli.main(args + ["--resume"]) == 0  # everything read back
+
+
+def test_seed_sensitivity_smoke(dataset, swept, tmp_path, capsys):
+    path = tmp_path / "data.npz"
+    save_dataset(dataset, path)
+    # 6 seeds x 1 lr: the shapes (and so the compiled programs) of the sweep fixture
+    args = ["--preset", "smoke", "--models", "vin", "--seeds", "6", "--ks", "4", "--epochs",
+            "2", "--train-size", "64", "--valid-size", "24", "--test-size", "24",
+            "--eval-batch-size", "32", "--lr", "3e-3", "--data", str(path), "--out",
+            str(tmp_path / "seeds"), "--quiet"]
+    assert seed_cli.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "| VIN | news | 4 | 3 | 6 | 0 |" in printed
+    saved = json.loads((tmp_path / "seeds" / "seed_sensitivity.json").read_text())
+    (entry,) = saved["entries"]
+    assert np.asarray(entry["val_opt_curves"]).shape == (6, 2)
+    assert (tmp_path / "seeds" / "curves.png").stat().st_size > 1000
+    tables = seed_cli.paper_tables()
+    assert seed_cli.best_f(tables, "vin", 20, "news") == 5
+    assert seed_cli.paper_variance(tables, "gppn", 20, "news")["val"] == (99.7, 0.1)

@@ -1,0 +1,188 @@
+"""Training as a pure function, the per-epoch driver, checkpoints and resume."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import evaluate as evaluate_cli
+from experiments import train as train_cli
+from jgppn.checkpoint import CheckpointError
+from jgppn.data import build_dataset, save_dataset
+from jgppn.models import PlannerConfig
+from jgppn.run import RunError, fit
+from jgppn.training import (
+    HParams,
+    TrainConfig,
+    cross_entropy,
+    epochs_to_reach,
+    make_train,
+    prepare_data,
+)
+
+TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
+CONFIG = TrainConfig(planner=TINY, epochs=3, batch_size=16, eval_batch_size=32)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return build_dataset(0, "news", 7, 64, 24, 24, batch_size=128, progress=False)
+
+
+@pytest.fixture(scope="module")
+def data(dataset):
+    return prepare_data(dataset)
+
+
+@pytest.fixture(scope="module")
+def history(data):
+    state, history = make_train(CONFIG, data)(jax.random.key(0), HParams(learning_rate=3e-3))
+    return state, {k: np.asarray(v) for k, v in history.items()}
+
+
+def test_train_is_deterministic_and_learns(data, history):
+    state, first = history
+    _, again = make_train(CONFIG, data)(jax.random.key(0), HParams(learning_rate=3e-3))
+    for name, values in first.items():
+        np.testing.assert_array_equal(values, np.asarray(again[name]), err_msg=name)
+    assert first["val_opt"].shape == (3,)
+    assert first["train_loss"][-1] < first["train_loss"][0]
+    assert not first["diverged"].any()
+
+
+def test_selection_uses_validation_only(history):
+    state, h = history
+    best = int(np.argmax(h["val_opt"])) + 1
+    assert int(state.best_epoch) == best
+    assert float(h["best_val_opt"]) == pytest.approx(float(h["val_opt"][best - 1]), abs=1e-6)
+    assert 0.0 <= float(h["test_opt"]) <= 1.0
+
+
+def test_different_seeds_differ(data, history):
+    _, other = make_train(CONFIG, data)(jax.random.key(1), HParams(learning_rate=3e-3))
+    assert not np.array_equal(history[1]["train_loss"], np.asarray(other["train_loss"]))
+
+
+def test_divergence_is_reported_not_raised(data):
+    huge = HParams(learning_rate=1e30, max_grad_norm=1e30)
+    config = TrainConfig(planner=TINY, epochs=3, batch_size=16, eval_batch_size=32,
+                         optimizer="sgd")
+    state, h = make_train(config, data)(jax.random.key(0), huge)
+    assert bool(np.asarray(h["diverged"])[-1]) and bool(state.diverged)
+
+
+def test_epochs_to_reach_by_hand():
+    curve = np.array([0.2, 0.6, 0.8, 0.7, 0.93], np.float32)
+    np.testing.assert_array_equal(np.asarray(epochs_to_reach(curve)), [2, 3, 5, -1])
+
+
+def test_cross_entropy_against_numpy():
+    rng = np.random.default_rng(0)
+    logits = rng.normal(size=(2, 4, 1, 5, 5)).astype(np.float32)
+    actions = rng.integers(0, 4, size=(2, 1, 5, 5))
+    mazes = (rng.random((2, 5, 5)) < 0.6).astype(np.uint8)
+    log_p = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
+    picked = np.take_along_axis(log_p, actions[:, None], axis=1)[:, 0]
+    assert float(cross_entropy(logits, actions, mazes, False)) == pytest.approx(
+        -picked.mean(), rel=1e-5)
+    free = np.broadcast_to(mazes[:, None] > 0, picked.shape)
+    assert float(cross_entropy(logits, actions, mazes, True)) == pytest.approx(
+        -picked[free].mean(), rel=1e-5)
+
+
+def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tmp_path):
+    full = fit(CONFIG, dataset, 0, tmp_path / "full", HParams(learning_rate=3e-3),
+               progress=False)
+    rows = [json.loads(line) for line in open(tmp_path / "full" / "history.jsonl")]
+    np.testing.assert_allclose([r["val_opt"] for r in rows], history[1]["val_opt"], atol=1e-6)
+    assert full["test_opt"] == pytest.approx(float(history[1]["test_opt"]), abs=1e-6)
+    assert full["best_epoch"] == int(history[0].best_epoch)
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_first(epoch, row):
+        if epoch == 1:
+            raise Killed
+
+    with pytest.raises(Killed):
+        fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
+            progress=False, on_epoch=kill_after_first)
+    assert not os.path.exists(tmp_path / "killed" / "summary.json")
+    with pytest.raises(RunError, match="already holds a run"):
+        fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
+            progress=False)
+    with pytest.raises(RunError, match="was started with seed=0, now 1"):
+        fit(CONFIG, dataset, 1, tmp_path / "killed", HParams(learning_rate=3e-3),
+            progress=False, resume=True)
+    resumed = fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
+                  progress=False, resume=True)
+    for name in ("best_epoch", "test_opt", "test_suc", "best_val_opt", "epochs_done"):
+        assert resumed[name] == full[name], name
+    epochs = [json.loads(line)["epoch"] for line in open(tmp_path / "killed" / "history.jsonl")]
+    assert epochs == [1, 2, 3]
+
+
+def test_cli_train_evaluate_and_errors(dataset, tmp_path, capsys):
+    path = tmp_path / "news7.npz"
+    save_dataset(dataset, path, layout="original")
+    flags = ["--model", "vin", "--k", "4", "--f", "3", "--l-h", "8", "--l-q", "8",
+             "--epochs", "2", "--batch-size", "16", "--eval-batch-size", "32", "--quiet"]
+    run = tmp_path / "run"
+    assert train_cli.main(flags + ["--data", str(path), "--out", str(run)]) == 0
+    summary = json.loads(open(run / "summary.json").read())
+    assert summary["num_params"] > 0 and summary["epochs_done"] == 2
+    assert {"config.json", "history.jsonl", "summary.json", "checkpoints"} <= set(
+        os.listdir(run))
+    capsys.readouterr()
+    assert evaluate_cli.main([str(run), "--data", str(path)]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["test"]["opt"] == pytest.approx(summary["test_opt"], abs=1e-6)
+
+    for bad, message in [
+        (["--model", "cnn"], "unknown model 'cnn'"),
+        (["--f", "4"], "f must be odd"),
+        (["--k", "0"], "k must be an integer >= 1, got 0"),
+        (["--mechanism", "moore"], "dataset is for mechanism 'news', expected 'moore'"),
+        (["--size", "9"], "are 7x7, expected 9x9"),
+        (["--lr", "-1"], "learning_rate must be a positive finite number"),
+    ]:
+        code = train_cli.main(flags + ["--data", str(path), "--out", str(tmp_path / "x")]
+                              + bad)
+        assert code == 2 and message in capsys.readouterr().err, bad
+    assert not os.path.exists(tmp_path / "x" / "summary.json")
+
+    assert evaluate_cli.main([str(tmp_path / "nowhere")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # orbax's own
+def test_missing_and_corrupt_checkpoints(dataset, tmp_path, capsys):
+    from jgppn.run import load_run, restore_best_params
+    from jgppn.training import split_arrays
+
+    fit(CONFIG, dataset, 0, tmp_path / "r", HParams(learning_rate=3e-3), progress=False)
+    record, config = load_run(tmp_path / "r")
+    sample = split_arrays("news", dataset.test)
+    params, best = restore_best_params(tmp_path / "r", config, record, sample)
+    assert best >= 1 and jax.tree.leaves(params)
+    # A model of another shape cannot take these parameters: one clear error.
+    other = TrainConfig(planner=PlannerConfig(model="vin", mechanism="news", k=4, f=5, l_h=8,
+                                              l_q=8), epochs=3, batch_size=16)
+    with pytest.raises(CheckpointError, match="cannot be restored into this model"):
+        restore_best_params(tmp_path / "r", other, record, sample)
+    for step in os.listdir(tmp_path / "r" / "checkpoints"):
+        for root, _, files in os.walk(tmp_path / "r" / "checkpoints" / step):
+            for name in files:
+                with open(os.path.join(root, name), "wb") as handle:
+                    handle.write(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot be restored"):
+        restore_best_params(tmp_path / "r", config, record, sample)
+    import shutil
+
+    shutil.rmtree(tmp_path / "r" / "checkpoints")
+    save_dataset(dataset, tmp_path / "d.npz")
+    assert evaluate_cli.main([str(tmp_path / "r"), "--data", str(tmp_path / "d.npz")]) == 2
+    assert "no checkpoints in this run directory" in capsys.readouterr().err
