@@ -2,7 +2,7 @@
 statistics and a maze, train VIN and GPPN for a few epochs, and compare them with the value
 iteration baseline.
 
-    python -m experiments.demo [--train 1000] [--epochs 3] [--out runs/demo]
+    python -m experiments.demo [--train 500] [--epochs 2] [--k 10] [--out runs/demo]
 
 At the paper's settings (25k mazes, 30 epochs) use ``experiments.train`` on a GPU.
 """
@@ -28,9 +28,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mechanism", default="news")
     parser.add_argument("--size", type=int, default=15)
-    parser.add_argument("--train", type=int, default=1000, help="training mazes")
-    parser.add_argument("--epochs", type=int, default=3)
-    parser.add_argument("--k", type=int, default=20)
+    parser.add_argument("--train", type=int, default=500, help="training mazes")
+    parser.add_argument("--epochs", type=int, default=2)
+    parser.add_argument("--k", type=int, default=10)
     parser.add_argument("--out", default=os.path.join("runs", "demo"))
     args = parser.parse_args(argv)
 
