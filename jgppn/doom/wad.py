@@ -24,15 +24,15 @@ undrawn (stale from the previous frame, i.e. not deterministic).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import struct
-import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
+from jgppn.fileio import atomic_open
 
 DEFAULT_CELL_SIZE = 64
 """Map units per maze cell (the Doom player is 56 high with a radius of 16)."""
@@ -384,29 +384,10 @@ def validate_udmf(
 # WAD files
 
 
-@contextlib.contextmanager
 def atomic_file(path: str | os.PathLike):
-    """Open a temporary binary file next to ``path``; on success it replaces ``path``.
-
-    On error the temporary file is removed and ``path`` is left untouched.
-    """
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
-                               dir=directory)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make the file private
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
+    """Open a temporary binary file next to ``path``; on success it replaces ``path``
+    (jgppn.fileio.atomic_open: on error ``path`` is left untouched)."""
+    return atomic_open(path, "wb")
 
 
 def pack_wad(lumps: list[tuple[str, bytes]]) -> bytes:
