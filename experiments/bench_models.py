@@ -103,28 +103,28 @@ def bench(model, a: int, o: int, batch: int, size: int, iters: int, repeats: int
 
 
 def variants(which: str) -> list[Variant]:
-    """The configurations to time: the defaults, then the alternatives that were tried."""
+    """The configurations to time: each default, then the alternatives that were tried."""
     gppn = PlannerConfig(model="gppn", k=20, f=9)
     vin = PlannerConfig(model="vin", k=20, f=5)
     news = dict(num_actions=4, num_orientations=1)
     out: list[Variant] = []
     if which in ("all", "gppn", "main"):
         out.append(("GPPN K=20 F=9 (default)", make_planner(gppn)))
-    if which in ("all", "vin", "main"):
-        out.append(("VIN K=20 F=5 (default)", make_planner(vin)))
     if which in ("all", "gppn"):
         out += [
             ("GPPN bf16", make_planner(dataclasses.replace(gppn, dtype="bfloat16"))),
             ("GPPN unroll=2", make_planner(dataclasses.replace(gppn, unroll=2))),
-            ("GPPN impl=autodiff", GPPN(**news, k=20, f=9, impl="autodiff")),
-            ("GPPN impl=conv", GPPN(**news, k=20, f=9, impl="conv")),
+            ("GPPN autodiff backward", GPPN(**news, k=20, f=9, impl="autodiff")),
+            ("GPPN textbook (lax.conv)", GPPN(**news, k=20, f=9, impl="conv")),
         ]
+    if which in ("all", "vin", "main"):
+        out.append(("VIN K=20 F=5 (default)", make_planner(vin)))
     if which in ("all", "vin"):
         out += [
             ("VIN bf16", make_planner(dataclasses.replace(vin, dtype="bfloat16"))),
             ("VIN unroll=2", make_planner(dataclasses.replace(vin, unroll=2))),
-            ("VIN impl=autodiff", VIN(**news, k=20, f=5, impl="autodiff")),
-            ("VIN impl=conv", VIN(**news, k=20, f=5, impl="conv")),
+            ("VIN autodiff backward", VIN(**news, k=20, f=5, impl="autodiff")),
+            ("VIN textbook (lax.conv)", VIN(**news, k=20, f=5, impl="conv")),
         ]
     return out
 
@@ -134,8 +134,8 @@ def main(argv=None) -> None:
     parser.add_argument("--which", default="all", choices=["all", "main", "gppn", "vin"])
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--size", type=int, default=15)
-    parser.add_argument("--iters", type=int, default=5)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--iters", type=int, default=3, help="steps per timing")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per variant (best kept)")
     args = parser.parse_args(argv)
 
     print(f"jax {jax.__version__} on {CORES} CPU cores; batch {args.batch}, "

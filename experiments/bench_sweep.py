@@ -8,7 +8,10 @@ training mazes/s summed over the runs, per run, the summed rate over the single 
 (1.0 = N runs cost exactly N single runs; above 1, stacking gains; below, it loses), and
 compile seconds. Each N > 1 is measured with both within-device strategies of
 :mod:`jgppn.sweep`: ``vmap`` (all runs in one wide program) and ``map`` (``lax.map``, one run
-after another inside the same program: the sweep's CPU default).
+after another inside the same program: the sweep's CPU default), and against ``loop``: the
+single-run program called N times in a row, the fair baseline on a loaded machine (it runs
+as long as the N-run variants, so it sees the same load; the single run alone is short and
+more often lands in a quiet moment).
 
 Timing: ``--repeats`` interleaved rounds (every variant once per round, so that load from
 other processes hits all of them alike), best round per variant, ``block_until_ready``. On a
@@ -78,7 +81,7 @@ def main(argv=None) -> int:
           f"batch(es) + 32 validation mazes per epoch; load average before: "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     head = ["model", "runs", "strategy", "mazes/s summed", "mazes/s per run",
-            "summed / single-run mazes/s", "compile s"]
+            "summed / single-run mazes/s", "speed vs N single runs in a row", "compile s"]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head), flush=True)
     for model in models:
         s = settings[model]
@@ -93,17 +96,25 @@ def main(argv=None) -> int:
             chunk = None if strategy in ("vmap", "single") else 1
             calls[runs, strategy], compiles[runs, strategy] = prepare(config, data, runs, chunk,
                                                                       mesh)
+        if (1, "single") in calls:  # baseline of the same length: N single runs in a row
+            for runs in counts:
+                if runs > 1:
+                    one = calls[1, "single"]
+                    calls[runs, "loop"] = lambda n=runs, one=one: [one() for _ in range(n)]
+                    compiles[runs, "loop"] = 0.0
         for _ in range(args.repeats):  # interleaved rounds: load changes hit every variant
             for variant, call in calls.items():
                 tic = time.perf_counter()
                 call()
                 best[variant] = min(best.get(variant, float("inf")), time.perf_counter() - tic)
         single = n_train / best[1, "single"] if (1, "single") in best else None
-        for runs, strategy in variants:
+        for runs, strategy in sorted(calls, key=lambda v: (v[0], v[1] != "loop")):
             rate = runs * n_train / best[runs, strategy]
             ratio = f"{rate / single:.2f}" if single else "-"
+            vs_loop = (f"{best[runs, 'loop'] / best[runs, strategy]:.2f}"
+                       if (runs, "loop") in best else "-")
             line = (f"| {label} | {runs} | {strategy} | {rate:.1f} | {rate / runs:.1f} | "
-                    f"{ratio} | {compiles[runs, strategy]:.1f} |")
+                    f"{ratio} | {vs_loop} | {compiles[runs, strategy]:.1f} |")
             print(line, flush=True)
     print(f"load average after: {os.getloadavg()[0]:.1f}")
     return 0

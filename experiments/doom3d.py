@@ -22,11 +22,16 @@ Presets:
 
 - ``paper``: 15×15 mazes, 64×64 images, 10k / 2k / 2k mazes (the paper's 10k split sizes),
   100 epochs, l_h 150, l_q 600. Needs an accelerator: the images are 11 MB a maze (110 GB
-  for the training split), so the data are streamed from disk in blocks of 1024 mazes.
-- ``cpu`` (about an hour for all six cells on 2 idle CPU cores): 9×9 mazes instead of 15×15,
-  16×16 images instead of 64×64 (the encoder's 16-pixel geometry: 4×4/2 and 3×3/2 convs),
-  512 / 128 / 128 mazes instead of 10k / 2k / 2k, 10 epochs instead of 100, l_h 64 and
-  l_q 150 instead of 150 and 600; K, F, lr, batch size and loss as the paper.
+  for the training split), so the data are streamed from disk in blocks of 1024 mazes
+  (11 GB of uint8 images on the device), and convolutions use ``lax.conv`` (cuDNN) instead
+  of the CPU-friendly matmul form (same numbers up to rounding; see ``jgppn.doom.model``).
+- ``cpu`` (about an hour for all six cells on 2 idle CPU cores, estimated; 2-3× that on a
+  shared machine): 9×9 mazes instead of 15×15, 16×16 images instead of 64×64 (the encoder's
+  16-pixel geometry: 4×4/2 and 3×3/2 convs), 1024 / 256 / 256 mazes instead of 10k / 2k / 2k,
+  20 epochs instead of 100 (640 updates instead of 31k), l_h 64 and l_q 150 instead of 150
+  and 600; K, F, lr, batch size and loss as the paper. Measured with 512 mazes and 10 epochs
+  (160 updates) on NEWS, the 3D and the 2D planner reached the same %Opt (VIN ~61%, GPPN
+  ~22-27%): at this scale the planner's few updates, not the design, limit the numbers.
 - ``smoke`` (seconds; used by the tests): NEWS only, 7×7 mazes, 16×16 images, 8 / 4 / 4
   mazes, batch 4, 1 epoch, K 5, l_h 8, l_q 8.
 """
@@ -69,15 +74,17 @@ class Preset:
     mechanisms: tuple[str, ...] = MECHANISMS
     models: tuple[str, ...] = MODELS
     stream_mazes: int | None = None
+    conv_impl: str = "matmul"
     reduction: str = ""
 
 
 PRESETS = {
     "paper": Preset("paper", 15, 64, 10000, 2000, 2000, epochs=100, l_h=150, l_q=600,
-                    stream_mazes=1024, reduction="none (the paper's settings)"),
-    "cpu": Preset("cpu", 9, 16, 512, 128, 128, epochs=10, l_h=64, l_q=150,
+                    stream_mazes=1024, conv_impl="lax",
+                    reduction="none (the paper's settings)"),
+    "cpu": Preset("cpu", 9, 16, 1024, 256, 256, epochs=20, l_h=64, l_q=150,
                   reduction="9×9 mazes (paper 15×15), 16×16 images (paper 64×64), "
-                            "512/128/128 mazes (paper 10k/2k/2k), 10 epochs (paper 100), "
+                            "1024/256/256 mazes (paper 10k/2k/2k), 20 epochs (paper 100), "
                             "l_h 64 / l_q 150 (paper 150 / 600)"),
     "smoke": Preset("smoke", 7, 16, 8, 4, 4, epochs=1, l_h=8, l_q=8, k=5, batch_size=4,
                     eval_batch_size=4, mechanisms=("news",),
@@ -124,7 +131,8 @@ def train_config(preset: Preset, model: str, mechanism: str):
 
     planner = PlannerConfig(model=model, mechanism=mechanism, k=preset.k,
                             f=best_f(model, mechanism), l_h=preset.l_h, l_q=preset.l_q)
-    return DoomTrainConfig(model=DoomModelConfig(planner, EncoderConfig(preset.image_size)),
+    encoder = EncoderConfig(preset.image_size, conv_impl=preset.conv_impl)
+    return DoomTrainConfig(model=DoomModelConfig(planner, encoder),
                            epochs=preset.epochs, batch_size=preset.batch_size,
                            eval_batch_size=preset.eval_batch_size,
                            design_weight=preset.design_weight)
@@ -154,7 +162,8 @@ def run_cell(preset: Preset, model: str, mechanism: str, data: str, run_dir: str
 
 
 def result_row(preset: Preset, model: str, mechanism: str, summary: dict) -> dict:
-    ours = {split: {m: summary.get(f"{prefix}_{m}") for m in ("acc", "opt", "suc")}
+    ours = {split: {m: summary.get(f"{prefix}_{m}") for m in ("acc", "opt", "suc",
+                                                              "interior_acc")}
             for split, prefix in (("train", "best_train"), ("val", "best_val"),
                                   ("test", "test"))}
     return {"preset": preset.name, "model": model, "mechanism": mechanism,
@@ -182,16 +191,20 @@ def markdown(preset: Preset, rows: list[dict]) -> str:
         f"{preset.epochs} epochs, batch {preset.batch_size}, l_h {preset.l_h}, "
         f"l_q {preset.l_q}, loss = policy CE + {preset.design_weight:g}·design BCE; "
         "F = the paper's best 2D F at K=30; model selected by validation %Opt; Train = the "
-        "selected model on the whole training split. The paper reports no test %Acc.",
+        "selected model on the whole training split. The paper reports no test %Acc. %Acc "
+        "counts all cells, the always-wall border included; \"interior\" leaves it out.",
         "",
-        f"| Kernel | Model | F | {head} | best epoch |",
-        "|" + "---|" * (len(cols) + 4),
+        f"| Kernel | Model | F | {head} | Val / Test interior %Acc | best epoch |",
+        "|" + "---|" * (len(cols) + 5),
     ]
     for r in rows:
         cells = " | ".join(_cell(r["ours"][s][m], r["paper"].get(s, {}).get(m)) for s, m in cols)
+        inner = " / ".join("–" if r["ours"][s].get("interior_acc") is None
+                           else f"{100 * r['ours'][s]['interior_acc']:.1f}"
+                           for s in ("val", "test"))
         flag = " (diverged)" if r["diverged"] else ""
         lines.append(f"| {LABELS[r['mechanism']]} | {LABELS[r['model']]} | {r['f']} | {cells} "
-                     f"| {r['best_epoch']}/{r['epochs_done']}{flag} |")
+                     f"| {inner} | {r['best_epoch']}/{r['epochs_done']}{flag} |")
     return "\n".join(lines) + "\n"
 
 

@@ -20,6 +20,9 @@ Presets (flags given explicitly override them):
   8 epochs, 4 seeds: a few CPU hours; shows the trend, not the paper's values.
 - ``paper``: Table 5's setting: 15x15, 100k/10k/10k mazes, l_h 150, l_q 600, 30 epochs,
   3 seeds, K in 5, 10, 15, 20: accelerator-sized.
+- ``appendix``: the appendix's 7-run table: K=20, F=3 (VIN, Hyper-VIN) / 11 (GPPN), half the
+  hidden sizes (l_h 75, l_q 300), 25k/5k/5k mazes, 30 epochs, 7 seeds (add ``hypervin`` to
+  ``--models`` for its third row).
 """
 
 from __future__ import annotations
@@ -37,6 +40,9 @@ PRESETS = {
     "paper": dict(size=15, train_size=100000, valid_size=10000, test_size=10000, l_h=150,
                   l_q=600, epochs=30, seeds=3, ks="5,10,15,20", fs="best", batch_size=32,
                   eval_batch_size=128),
+    "appendix": dict(size=15, train_size=25000, valid_size=5000, test_size=5000, l_h=75,
+                     l_q=300, epochs=30, seeds=7, ks="20", fs="vin=3,gppn=11,hypervin=3",
+                     batch_size=32, eval_batch_size=128),
 }
 DEFAULT_F = {"vin": 5, "gppn": 9, "hypervin": 3}
 PAPER_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
@@ -87,6 +93,8 @@ def _fs_choice(text: str, models: list[str]):
         return dict.fromkeys(models, int(text))
     out = dict.fromkeys(models)
     for part in text.split(","):
+        if "=" not in part:
+            raise ValueError(f"--fs: expected best, a number or MODEL=F,..., got {text!r}")
         model, value = part.split("=", 1)
         out[model.strip().lower()] = int(value)
     return out

@@ -164,8 +164,12 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    import jax
+
     from jgppn.sweep import summary_markdown
 
+    if jax.process_index() != 0:  # process 0 reports for all
+        return 0
     print(summary_markdown(result.summary, f"Sweep {spec.name}"))
     print(f"{len(result.rows)} runs in {len(result.groups_run) + len(result.groups_skipped)} "
           f"groups ({len(result.groups_skipped)} read back); results in {args.out}")

@@ -20,6 +20,9 @@ from jgppn.doom.model import (
     DoomModelConfig,
     EncoderConfig,
     ImageEncoder,
+    conv_lax,
+    conv_same_matmul,
+    conv_valid_matmul,
     default_geometry,
     design_accuracy,
     design_bce,
@@ -116,6 +119,18 @@ def test_encoder_parameter_count_at_64_by_hand():
     assert count_params(params) == conv1 + conv2 + linear == 629_088
 
 
+@pytest.mark.parametrize(("kernel", "stride", "padding"), [(8, 4, "VALID"), (4, 2, "VALID"),
+                                                      (3, 2, "VALID"), (3, 1, "SAME")])
+def test_matmul_convolutions_equal_lax_convolutions(kernel, stride, padding):
+    rng = np.random.default_rng(kernel + stride)
+    x = jnp.asarray(rng.normal(size=(3, 17 if padding == "SAME" else 32, 17, 5)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(kernel, kernel, 5, 6)), jnp.float32)
+    want = conv_lax(x, w, stride, padding)
+    got = jax.jit(lambda x, w: conv_same_matmul(x, w) if padding == "SAME"
+                  else conv_valid_matmul(x, w, stride))(x, w)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-4)
+
+
 def test_geometry_rejects_sizes_without_a_default():
     for size in (8, 24, 40, 63):
         with pytest.raises(ValueError, match="geometry"):
@@ -182,6 +197,10 @@ def test_accuracy_and_bce_against_numpy():
                 for y in range(5) for x in range(5)) for b in range(3)]
     np.testing.assert_allclose(np.asarray(design_accuracy(logits, mazes)),
                                np.array(hits) / 25, rtol=0, atol=1e-7)
+    inner = [sum(int((logits[b, y, x] > 0) == (mazes[b, y, x] == 1))
+                 for y in range(1, 4) for x in range(1, 4)) for b in range(3)]
+    np.testing.assert_allclose(np.asarray(design_accuracy(logits, mazes, interior=True)),
+                               np.array(inner) / 9, rtol=0, atol=1e-7)
     p = 1 / (1 + np.exp(-logits.astype(np.float64)))
     bce = -(mazes * np.log(p) + (1 - mazes) * np.log(1 - p)).mean()
     np.testing.assert_allclose(float(design_bce(logits, mazes)), bce, rtol=1e-5)
@@ -277,7 +296,7 @@ def test_smoke_preset_runs_end_to_end(tmp_path, monkeypatch):
     row = rows[0]
     assert row["f"] == 5 and row["epochs_done"] == 1
     for split in ("train", "val", "test"):
-        for name in ("acc", "opt", "suc"):
+        for name in ("acc", "opt", "suc", "interior_acc"):
             assert 0 <= row["ours"][split][name] <= 1
     assert row["paper"]["val"]["acc"] == 81.5
     table = (tmp_path / "res" / "smoke.md").read_text()

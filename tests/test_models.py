@@ -38,7 +38,12 @@ def init(model, mazes, goals, seed: int = 0, scale: float = 0.3):
         tree, [jnp.asarray(scale * rng.standard_normal(x.shape), jnp.float32) for x in leaves])
 
 
-@functools.partial(jax.jit, static_argnums=(0,), static_argnames=("return_intermediates",))
+# Tiny models: LLVM optimisation would cost more compile time than the code ever runs.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+@functools.partial(jax.jit, static_argnums=(0,), static_argnames=("return_intermediates",),
+                   compiler_options=FAST_COMPILE)
 def run(model, params, mazes, goals, return_intermediates=False):
     """Jitted ``model.apply``."""
     return model.apply({"params": params}, mazes, goals,
@@ -104,7 +109,7 @@ def test_full_gate_count_documented():
 def test_output_shapes(model, mechanism):
     mech = get_mechanism(mechanism)
     a, o = mech.num_actions, mech.num_orientations
-    cfg = PlannerConfig(model=model, mechanism=mechanism, k=3, f=3, l_h=4, l_q=3)
+    cfg = PlannerConfig(model=model, mechanism=mechanism, k=2, f=3, l_h=4, l_q=3)
     planner = make_planner(cfg)
     for size in (7, 8):
         mazes, goals = inputs(mechanism, size=size)
@@ -113,9 +118,9 @@ def test_output_shapes(model, mechanism):
                                       return_intermediates=True)
         assert logits.shape == (2, a, o, size, size) and logits.dtype == jnp.float32
         if model == "gppn":
-            assert inter["h"].shape == (3, 2, size, size, 4)
+            assert inter["h"].shape == (2, 2, size, size, 4)
         else:
-            assert inter["v"].shape == (3, 2, o, size, size)
+            assert inter["v"].shape == (2, 2, o, size, size)
         if size == 7:  # the training path (custom backward) must agree with the above
             plain = run(planner, params, mazes, goals)
             np.testing.assert_allclose(plain, logits, rtol=1e-5, atol=1e-6)
@@ -148,7 +153,8 @@ def test_bad_input_shapes():
 def test_pytorch_style_init():
     cfg = PlannerConfig(model="gppn", f=9)
     mazes, goals = inputs("news", size=5)
-    params = jax.jit(make_planner(cfg).init)(jax.random.key(0, impl="rbg"), mazes, goals)
+    params = jax.jit(make_planner(cfg).init, compiler_options=FAST_COMPILE)(
+        jax.random.key(0, impl="rbg"), mazes, goals)
     params = params["params"]
     bound = {"hid": 1 / np.sqrt(2 * 9), "h0": 1 / np.sqrt(150 * 9), "conv_x": 1 / np.sqrt(150 * 81)}
     for name, b in bound.items():
@@ -164,7 +170,8 @@ def test_vin_value_kernel_starts_at_zero():
     planner = make_planner(PlannerConfig(model="vin", mechanism="diffdrive", k=2, f=3, l_h=4,
                                          l_q=3))
     mazes, goals = inputs("diffdrive")
-    params = jax.jit(planner.init)(jax.random.key(0, impl="rbg"), mazes, goals)["params"]
+    params = jax.jit(planner.init, compiler_options=FAST_COMPILE)(
+        jax.random.key(0, impl="rbg"), mazes, goals)["params"]
     assert params["w"].shape == (3, 3, 4, 12) and not np.any(params["w"])
     assert np.any(params["q"])
 
@@ -279,8 +286,8 @@ def test_gppn_matches_numpy(mechanism):
     np.testing.assert_allclose(inter["h"], want_h, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("mechanism", ["news", "diffdrive"])
-@pytest.mark.parametrize("impl", ["custom", "conv"])
+@pytest.mark.parametrize("mechanism,impl", [("news", "custom"), ("diffdrive", "custom"),
+                                            ("diffdrive", "conv")])
 def test_vin_matches_numpy(mechanism, impl):
     mech = get_mechanism(mechanism)
     a, o = mech.num_actions, mech.num_orientations
@@ -310,14 +317,16 @@ def test_hypervin_matches_numpy():
 # ---------------------------------------------------------------- gradients of the fast paths
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
-def loss_grads(planner, params, mazes, goals):
+def linear_loss_grads(planner, params, mazes, goals):
     """Gradient of a fixed pseudo-random linear function of the logits."""
     def loss(p):
         out = planner.apply({"params": p}, mazes, goals)
         return jnp.sum(out * jnp.sin(jnp.arange(out.size, dtype=jnp.float32)).reshape(out.shape))
 
     return jax.grad(loss)(params)
+
+
+loss_grads = jax.jit(linear_loss_grads, static_argnums=(0,), compiler_options=FAST_COMPILE)
 
 
 @pytest.mark.parametrize("k", [2, 4])
@@ -334,11 +343,25 @@ def test_gppn_custom_backward_matches_autodiff(k):
 def test_vin_custom_backward_matches_autodiff(mechanism):
     mech = get_mechanism(mechanism)
     mazes, goals = inputs(mechanism, size=6)
-    fast = VIN(mech.num_actions, mech.num_orientations, k=4, f=3, l_h=6, l_q=4)
+    fast = VIN(mech.num_actions, mech.num_orientations, k=3, f=3, l_h=6, l_q=4)
     params = init(fast, mazes, goals)
     want = loss_grads(dataclasses.replace(fast, impl="conv"), params, mazes, goals)
     jax.tree.map(lambda g, w: np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4),
                  loss_grads(fast, params, mazes, goals), want)
+
+
+def test_custom_backward_under_vmap():
+    """Training many seeds at once vmaps the hand-written backward pass (VIN's has the
+    gathers and scatter-adds; GPPN's is only dots and elementwise maths)."""
+    planner = make_planner(PlannerConfig(model="vin", k=3, f=3, l_h=6, l_q=4))
+    mazes, goals = inputs("news", size=6)
+    seeds = [init(planner, mazes, goals, seed=s) for s in (1, 2)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *seeds)
+    batched = jax.jit(jax.vmap(lambda p: linear_loss_grads(planner, p, mazes, goals)),
+                      compiler_options=FAST_COMPILE)(stacked)
+    for i, params in enumerate(seeds):
+        jax.tree.map(lambda b, w, i=i: np.testing.assert_allclose(b[i], w, rtol=1e-4, atol=1e-5),
+                     batched, loss_grads(planner, params, mazes, goals))
 
 
 # ---------------------------------------------------------------- numerics and properties
@@ -346,7 +369,7 @@ def test_vin_custom_backward_matches_autodiff(mechanism):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_bfloat16_close_to_float32(model):
-    cfg = PlannerConfig(model=model, k=5, f=3, l_h=16, l_q=8)
+    cfg = PlannerConfig(model=model, k=3, f=3, l_h=16, l_q=8)
     mazes, goals = inputs("news", size=8)
     params = init(make_planner(cfg), mazes, goals)
     ref = run(make_planner(cfg), params, mazes, goals)

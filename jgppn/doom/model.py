@@ -26,6 +26,11 @@ linear layer). At 16×16 that rule would give a 2×2 stride-1 first layer whose 
 that of a 64×64 image, so 16×16 uses 4×4 stride 2 then 3×3 stride 2 (7×7 -> 3×3 maps, 576
 inputs), about 5× cheaper: the CPU presets' size. Any geometry can be given explicitly.
 
+Convolutions are computed as matmuls by default (``EncoderConfig.conv_impl="matmul"``; see
+:class:`Conv`): XLA:CPU runs real convolutions inside the training loop's ``lax.scan``
+30-70× slower than outside it (measured: a batch step of the cpu preset 96 s -> 2.3 s).
+``conv_impl="lax"`` uses ``lax.conv_general_dilated`` (same numbers up to rounding).
+
 Parameters: ``{"encoder": ..., "design": ..., "planner": <exactly the 2D planner's tree>}``,
 so 2D planner weights can be loaded into (or read out of) the 3D model. Initialisation is
 PyTorch's default (U(±1/√fan_in)), like the planners.
@@ -46,6 +51,7 @@ from jgppn.models import PlannerConfig, make_planner
 from jgppn.models.common import torch_init
 
 NUM_VIEWS = 4  # orientations N, E, W, S rendered at every cell
+CONV_IMPLS = ("matmul", "lax")
 
 
 def conv_out(size: int, kernel: int, stride: int) -> int:
@@ -78,6 +84,7 @@ class EncoderConfig:
     features: int = 256
     geometry: tuple[int, int, int, int] | None = None
     design_channels: int = 64
+    conv_impl: str = "matmul"
 
     def __post_init__(self):
         geometry = self.geometry or default_geometry(self.image_size)
@@ -91,6 +98,8 @@ class EncoderConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
         if min(self.feature_maps) < 1:
             raise ValueError(f"geometry {self.geometry} does not fit {self.image_size}×"
                              f"{self.image_size} images")
@@ -124,6 +133,67 @@ def images_to_float(images: jax.Array) -> jax.Array:
     return x.astype(jnp.float32)
 
 
+def conv_valid_matmul(x, kernel, stride: int):
+    """"valid" strided cross-correlation as patches @ kernel (im2col):
+    ``[N,H,W,Ci] * [k,k,Ci,Co] -> [N,(H-k)//s+1,(W-k)//s+1,Co]``."""
+    k = kernel.shape[0]
+    o1, o2 = conv_out(x.shape[1], k, stride), conv_out(x.shape[2], k, stride)
+    cols = [x[:, u:u + stride * (o1 - 1) + 1:stride, v:v + stride * (o2 - 1) + 1:stride]
+            for u in range(k) for v in range(k)]  # (u, v, c) order = HWIO reshaped
+    return jnp.dot(jnp.concatenate(cols, axis=-1), kernel.reshape(-1, kernel.shape[-1]))
+
+
+def conv_same_matmul(x, kernel):
+    """Stride-1 zero-"same" cross-correlation (odd k) as one matmul and k·k shifted adds:
+    ``y = x @ W[Ci, k·k·Co]``, ``out[i, j] = Σ_uv y[i+u-k//2, j+v-k//2, (u, v)]``."""
+    k = kernel.shape[0]
+    p, (b, s1, s2, ci), co = k // 2, x.shape, kernel.shape[-1]
+    y = jnp.dot(x, jnp.transpose(kernel, (2, 0, 1, 3)).reshape(ci, k * k * co))
+    y = jnp.pad(y.reshape(b, s1, s2, k * k, co), ((0, 0), (p, p), (p, p), (0, 0), (0, 0)))
+    out = y[:, 0:s1, 0:s2, 0]
+    for index in range(1, k * k):
+        u, v = divmod(index, k)
+        out = out + y[:, u:u + s1, v:v + s2, index]
+    return out
+
+
+def conv_lax(x, kernel, stride: int, padding: str):
+    """The same convolutions with ``lax.conv_general_dilated`` (NHWC, HWIO)."""
+    return jax.lax.conv_general_dilated(x, kernel, (stride, stride), padding,
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+class Conv(nn.Module):
+    """A PyTorch-initialised conv (kernel HWIO ``[k,k,Ci,Co]``, bias ``[Co]``), "VALID"
+    (any stride) or "SAME" (stride 1, odd k), computed by ``impl``:
+
+    - "matmul" (default): :func:`conv_valid_matmul` / :func:`conv_same_matmul`. XLA:CPU runs
+      convolutions (forward and gradients) inside a loop — the ``lax.scan`` over batches —
+      30-70× slower than outside one; matmuls run at full speed everywhere;
+    - "lax": ``lax.conv_general_dilated`` (cuDNN on GPUs; same numbers up to rounding).
+    """
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    padding: str = "VALID"
+    impl: str = "matmul"
+
+    @nn.compact
+    def __call__(self, x):
+        k, cin = self.kernel_size, x.shape[-1]
+        init = torch_init(cin * k * k)
+        kernel = self.param("kernel", init, (k, k, cin, self.features))
+        bias = self.param("bias", init, (self.features,))
+        if self.impl == "lax":
+            y = conv_lax(x, kernel, self.stride, self.padding)
+        elif self.padding == "SAME":
+            y = conv_same_matmul(x, kernel)
+        else:
+            y = conv_valid_matmul(x, kernel, self.stride)
+        return y + bias
+
+
 class ImageEncoder(nn.Module):
     """``[N, H, W, 3]`` float images -> ``[N, features]`` (conv, conv, linear; ReLU each)."""
 
@@ -133,12 +203,8 @@ class ImageEncoder(nn.Module):
     def __call__(self, x):
         c = self.config
         k1, s1, k2, s2 = c.geometry
-        c1, c2 = c.channels
-        for i, (ch, k, s, cin) in enumerate(((c1, k1, s1, 3), (c2, k2, s2, c1))):
-            init = torch_init(cin * k * k)
-            x = nn.Conv(ch, (k, k), strides=(s, s), padding="VALID", kernel_init=init,
-                        bias_init=init, name=f"conv{i + 1}")(x)
-            x = nn.relu(x)
+        for i, (ch, k, s) in enumerate(((c.channels[0], k1, s1), (c.channels[1], k2, s2))):
+            x = nn.relu(Conv(ch, k, s, "VALID", c.conv_impl, name=f"conv{i + 1}")(x))
         x = x.reshape(x.shape[0], -1)
         init = torch_init(x.shape[-1])
         return nn.relu(nn.Dense(c.features, kernel_init=init, bias_init=init, name="linear")(x))
@@ -151,15 +217,9 @@ class DesignHead(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        cin = x.shape[-1]
-        for i, (ch, fan_in) in enumerate(((self.config.design_channels, cin * 9),
-                                          (1, self.config.design_channels * 9))):
-            if i:
-                x = nn.relu(x)
-            init = torch_init(fan_in)
-            x = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=init, bias_init=init,
-                        name=f"conv{i + 1}")(x)
-        return x[..., 0]
+        c = self.config
+        x = nn.relu(Conv(c.design_channels, 3, 1, "SAME", c.conv_impl, name="conv1")(x))
+        return Conv(1, 3, 1, "SAME", c.conv_impl, name="conv2")(x)[..., 0]
 
 
 class DoomPlanner(nn.Module):
@@ -208,9 +268,15 @@ def design_bce(design_logits, mazes):
     return optax.sigmoid_binary_cross_entropy(design_logits, labels).mean()
 
 
-def design_accuracy(design_logits, mazes):
-    """%Acc per maze: fraction of the S·S cells where ``logit > 0`` equals the maze. [B]."""
+def design_accuracy(design_logits, mazes, interior: bool = False):
+    """%Acc per maze: fraction of the S·S cells where ``logit > 0`` equals the maze. [B].
+
+    ``interior=True`` counts only the (S-2)² cells inside the always-wall border (which
+    the full count includes, as the paper's design matrix does: 32 of 81 cells at 9×9).
+    """
     hit = (design_logits > 0) == (mazes > 0)
+    if interior:
+        hit = hit[:, 1:-1, 1:-1]
     return hit.reshape(hit.shape[0], -1).mean(axis=1)
 
 
@@ -233,7 +299,8 @@ def init_params(config: DoomModelConfig, key, maze_size: int = 7):
 
 
 __all__ = [
-    "NUM_VIEWS", "DesignHead", "DoomModelConfig", "DoomPlanner", "EncoderConfig",
-    "ImageEncoder", "conv_out", "default_geometry", "design_accuracy", "design_bce",
-    "fast_init_key", "images_to_float", "init_params", "make_doom_model",
+    "CONV_IMPLS", "NUM_VIEWS", "Conv", "DesignHead", "DoomModelConfig", "DoomPlanner",
+    "EncoderConfig", "ImageEncoder", "conv_lax", "conv_out", "conv_same_matmul",
+    "conv_valid_matmul", "default_geometry", "design_accuracy", "design_bce", "fast_init_key",
+    "images_to_float", "init_params", "make_doom_model",
 ]

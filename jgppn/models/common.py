@@ -154,8 +154,8 @@ shift_sum.defvjp(_shift_sum_fwd, _shift_sum_bwd)
 class Conv(nn.Module):
     """A PyTorch-initialised stride-1 "same" conv in NHWC (kernel HWIO, U(±1/√fan_in)).
 
-    ``__call__`` returns float32; ``self.kernel()``/``self.bias()`` expose the raw parameters for
-    callers that fuse several convolutions into one op.
+    ``__call__`` computes in ``dtype`` and returns float32; :meth:`weights` exposes the raw
+    parameters for callers that fuse several convolutions into one op.
     """
 
     features: int
@@ -163,14 +163,13 @@ class Conv(nn.Module):
     in_features: int
     use_bias: bool = True
     dtype: jnp.dtype = jnp.float32
-    kernel_init: object = None
 
     def setup(self):
         f, cin = self.kernel_size, self.in_features
-        init = self.kernel_init or torch_init(cin * f * f)
+        init = torch_init(cin * f * f)
         self.kernel = self.param("kernel", init, (f, f, cin, self.features))
         if self.use_bias:
-            self.bias = self.param("bias", torch_init(cin * f * f), (self.features,))
+            self.bias = self.param("bias", init, (self.features,))
 
     def weights(self) -> tuple[Array, Array | None]:
         """The float32 (kernel [F,F,Ci,Co], bias [Co] or None)."""

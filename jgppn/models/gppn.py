@@ -22,6 +22,7 @@ from typing import NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jgppn.models.common import (
     Conv,
@@ -79,11 +80,11 @@ def _project(h, wts: GateWeights, grid):
     return z, shift_sum(taps).reshape(-1, 1) + wts.b_x
 
 
-# Per-gate constants along the gate axis of [N, 4, l_h]: act = m·σ(s·a) + b gives σ for i, f, o
+# Per-gate constants along the gate axis of [N, 4, l_h]: act = s·σ(s·a) + b is σ(a) for i, f, o
 # and tanh(a) = 2σ(2a) − 1 for g, so one expression (one fused loop, one sigmoid per element)
-# covers all four gates; concatenating four separate results costs extra passes on CPU.
-_GATE_SCALE = jnp.array([1.0, 1.0, 2.0, 1.0])[:, None]
-_GATE_SHIFT = jnp.array([0.0, 0.0, -1.0, 0.0])[:, None]
+# covers all four gates instead of four results and a concatenation.
+_GATE_SCALE = np.array([1.0, 1.0, 2.0, 1.0], np.float32)[:, None]
+_GATE_SHIFT = np.array([0.0, 0.0, -1.0, 0.0], np.float32)[:, None]
 
 
 def _activations(z, x, wts: GateWeights):
@@ -121,23 +122,24 @@ def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
     The scan carry holds the projection (z, x) of h (next to h and c), so that each body ends
     with the matmul and its outputs are materialised between iterations (otherwise XLA fuses
     the F·F tap sum into the LSTM's elementwise loop and recomputes it for every channel).
-    Saved per step: gate activations, the cell state and [h^T; 1; x^T].
+    Saved per step are buffers that exist anyway (the gate part of z, c), so saving is a copy,
+    plus [h^T; 1; x^T] for the weight-gradient dot; the backward recomputes the activations.
     """
+    g4 = wts.w_ih.shape[0]
+
     def body(carry, _):
         z, x, c, h = carry
-        act = _activations(z, x, wts)
-        h_next, c_next, t = _cell(act, c)
+        h_next, c_next, _ = _cell(_activations(z, x, wts), c)
         h_next = h_next.astype(dt)
-        saved = (act.astype(dt), c, t.astype(dt), _augment(h, x, dt))
+        saved = (z[:, :g4], c, _augment(h, x, dt))
         return (*_project(h_next, wts, grid), c_next, h_next), saved
 
     z, x = _project(h0, wts, grid)
     (z, x, c, h), saved = jax.lax.scan(body, (z, x, c0, h0), None, length=steps - 1,
                                        unroll=unroll)
-    act = _activations(z, x, wts)
-    h_out, _, t = _cell(act, c)
-    last = (act.astype(dt), c, t.astype(dt), _augment(h, x, dt))
-    return h_out.astype(dt), (saved, last, wts)
+    h_out, c_out, _ = _cell(_activations(z, x, wts), c)
+    last = (z[:, :g4], c, _augment(h, x, dt))
+    return h_out.astype(dt), (saved, last, c_out, wts)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
@@ -156,7 +158,7 @@ def _recurrence_vjp_fwd(h0, c0, wts, steps, grid, dt, unroll):
 
 
 def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
-    saved_mid, last, wts = saved
+    saved_mid, last, c_out, wts = saved
     lh, g4 = dh.shape[1], wts.w_ih.shape[0]
     f = math.isqrt(wts.w.shape[1] - g4)
     # da @ [w_hh^T | w_ih] gives dh's w_hh part and dx together.
@@ -164,20 +166,21 @@ def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
     taps_t = wts.w[:, g4:].T
 
     def step(carry, xs):
-        """Adjoint of one cell + the projection of its input h."""
-        dh, dc, acc = carry
-        act, c_prev, t, aug = xs
-        da, dc = _cell_bwd(act, c_prev, t, dh.astype(jnp.float32), dc)
+        """Adjoint of one cell + the projection of its input h; c is the cell's output."""
+        dh, dc, c, acc = carry
+        z, c_prev, aug = xs
+        act = _activations(z, aug[lh + 1][:, None].astype(jnp.float32), wts)
+        da, dc = _cell_bwd(act, c_prev, jnp.tanh(c), dh.astype(jnp.float32), dc)
         da = da.astype(dt)
         y = dense(da, wa_t)
         dx = y[:, lh:]
         dtaps = shift_scatter(dx.reshape(*grid, 1), f).reshape(dx.shape[0], -1).astype(dt)
         grads = (dense(aug, da), dense(aug[:lh], dtaps), jnp.sum(dx).reshape(1))
         acc = grads if acc is None else jax.tree.map(jnp.add, acc, grads)
-        return (y[:, :lh] + dense(dtaps, taps_t), dc, acc), None
+        return (y[:, :lh] + dense(dtaps, taps_t), dc, c_prev, acc), None
 
-    carry, _ = step((dh, jnp.zeros(dh.shape, jnp.float32), None), last)
-    (dh, dc, acc), _ = jax.lax.scan(step, carry, saved_mid, reverse=True, unroll=unroll)
+    carry, _ = step((dh, jnp.zeros(dh.shape, jnp.float32), c_out, None), last)
+    (dh, dc, _, acc), _ = jax.lax.scan(step, carry, saved_mid, reverse=True, unroll=unroll)
     g_gates, g_taps, db_x = acc
     dw = jnp.concatenate([g_gates[:lh], g_taps], axis=1).astype(wts.w.dtype)
     return dh.astype(dt), dc, GateWeights(dw, g_gates[lh + 1], g_gates[lh], db_x)
@@ -260,8 +263,8 @@ class GPPN(nn.Module):
                           b_ih + b_hh, b_x)
         if keep:  # the forward pass alone, keeping the hidden maps
             h, saved = _recurrence_fwd(h0, c0, wts, steps, grid, dt, self.unroll)
-            (*_, augs), (*_, aug_last), _ = saved  # augs hold h0..h_{K-2} transposed
-            return h, jnp.swapaxes(jnp.concatenate([augs[1:], aug_last[None]])[:, :lh], 1, 2)
+            (*_, augs), (*_, aug_last), _, _ = saved  # augs hold h0..h_{K-2} transposed
+            return h, jnp.swapaxes(jnp.concatenate([augs, aug_last[None]])[1:, :lh], 1, 2)
         if self.impl == "custom":
             return single_gate_recurrence(h0, c0, wts, steps, grid, dt, self.unroll), None
 

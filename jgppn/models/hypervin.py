@@ -28,9 +28,13 @@ from jgppn.models.vin import channel_max
 
 
 def patch_matmul(patches, kernels):
-    """Per-cell matmul: [B,S,S,P] x [B,S,S,P,C] -> [B,S,S,C] (float32 accumulation)."""
-    return jnp.einsum("bijp,bijpc->bijc", patches, kernels,
-                      preferred_element_type=jnp.float32)
+    """Per-cell matmul: [B,S,S,P] x [B,S,S,P,C] -> [B,S,S,C] (float32).
+
+    Written as a broadcast product and a sum over P (one fused loop); the equivalent batched
+    dot (B·S·S batches of [1,P]x[P,C]) took twice as long to compile on CPU.
+    """
+    prod = patches[..., :, None].astype(jnp.float32) * kernels.astype(jnp.float32)
+    return prod.sum(axis=-2)
 
 
 class HyperVIN(nn.Module):
