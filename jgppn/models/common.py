@@ -44,8 +44,20 @@ def torch_init(fan_in: int):
 def conv2d(x: Array, kernel: Array) -> Array:
     """Stride-1, zero-"same"-padded cross-correlation: [B,S,S,Ci] * [F,F,Ci,Co] -> [B,S,S,Co].
 
-    Accumulates in float32 and returns float32 (bf16 inputs stay bf16 into the conv).
+    Computed as patches @ kernel (im2col, see :func:`extract_patches`), accumulating in float32
+    and returning float32. Not ``lax.conv``: XLA:CPU runs a convolution's kernel gradient inside
+    a loop (the training loop's ``lax.scan`` over batches) as a naive convolution, ~35x slower
+    than outside one (measured: GPPN's 3x3 150->300 stem, 1.5 s a batch in the scan against
+    44 ms in a bare step), while dots run at full speed everywhere.
     """
+    f, _, cin, cout = kernel.shape
+    if f == 1:
+        return dense(x, kernel[0, 0])
+    return dense(extract_patches(x, f), kernel.reshape(f * f * cin, cout))
+
+
+def conv2d_lax(x: Array, kernel: Array) -> Array:
+    """:func:`conv2d` by ``lax.conv_general_dilated`` (the reference the tests compare with)."""
     return jax.lax.conv_general_dilated(
         x, kernel, window_strides=(1, 1), padding="SAME",
         dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=jnp.float32)

@@ -73,9 +73,25 @@ class GateWeights(NamedTuple):
     b_x: jax.Array
 
 
+def _pad_to(x, axis: int, multiple: int):
+    """Zero-pad ``x`` along ``axis`` to a multiple of ``multiple``.
+
+    XLA:CPU's matmuls are up to 1.7x faster when the output width is a multiple of 32
+    (measured on [7200,150]x[150,681]: 15.8 ms; padded to 704 columns: 9.2 ms), so the
+    recurrence's weights get zero columns that its outputs then ignore.
+    """
+    pad = -x.shape[axis] % multiple
+    if pad == 0:
+        return x
+    widths = [(0, 0)] * x.ndim
+    widths[axis] = (0, pad)
+    return jnp.pad(x, widths)
+
+
 def _project(h, wts: GateWeights, grid):
     """h [N,l_h] -> (z [N,4·l_h+F·F] = h·w, x [N,1] = ConvF×F(h) + b_x), float32."""
-    z = dense(h, wts.w)
+    cols = wts.w.shape[1]
+    z = dense(h, _pad_to(wts.w, 1, 32))[:, :cols]
     taps = z[:, wts.w_ih.shape[0]:].reshape(*grid, -1)
     return z, shift_sum(taps).reshape(-1, 1) + wts.b_x
 
@@ -161,9 +177,12 @@ def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
     saved_mid, last, c_out, wts = saved
     lh, g4 = dh.shape[1], wts.w_ih.shape[0]
     f = math.isqrt(wts.w.shape[1] - g4)
-    # da @ [w_hh^T | w_ih] gives dh's w_hh part and dx together.
-    wa_t = jnp.concatenate([wts.w[:, :g4].T, wts.w_ih[:, None].astype(dt)], axis=1)
-    taps_t = wts.w[:, g4:].T
+    ff = f * f
+    # da @ [w_hh^T | w_ih] gives dh's w_hh part and dx together; zero columns and rows pad
+    # the dots to fast widths (see _pad_to).
+    wa_t = _pad_to(jnp.concatenate([wts.w[:, :g4].T, wts.w_ih[:, None].astype(dt)], axis=1),
+                   1, 32)
+    taps_t = _pad_to(wts.w[:, g4:].T, 0, 8)
 
     def step(carry, xs):
         """Adjoint of one cell + the projection of its input h; c is the cell's output."""
@@ -173,16 +192,17 @@ def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
         da, dc = _cell_bwd(act, c_prev, jnp.tanh(c), dh.astype(jnp.float32), dc)
         da = da.astype(dt)
         y = dense(da, wa_t)
-        dx = y[:, lh:]
+        dx = y[:, lh:lh + 1]
         dtaps = shift_scatter(dx.reshape(*grid, 1), f).reshape(dx.shape[0], -1).astype(dt)
-        grads = (dense(aug, da), dense(aug[:lh], dtaps), jnp.sum(dx).reshape(1))
+        dtaps = _pad_to(dtaps, 1, 8)
+        grads = (dense(aug, da), dense(aug, dtaps), jnp.sum(dx).reshape(1))
         acc = grads if acc is None else jax.tree.map(jnp.add, acc, grads)
         return (y[:, :lh] + dense(dtaps, taps_t), dc, c_prev, acc), None
 
     carry, _ = step((dh, jnp.zeros(dh.shape, jnp.float32), c_out, None), last)
     (dh, dc, _, acc), _ = jax.lax.scan(step, carry, saved_mid, reverse=True, unroll=unroll)
     g_gates, g_taps, db_x = acc
-    dw = jnp.concatenate([g_gates[:lh], g_taps], axis=1).astype(wts.w.dtype)
+    dw = jnp.concatenate([g_gates[:lh], g_taps[:lh, :ff]], axis=1).astype(wts.w.dtype)
     return dh.astype(dt), dc, GateWeights(dw, g_gates[lh + 1], g_gates[lh], db_x)
 
 

@@ -1,0 +1,125 @@
+"""Throughput of the real training loop: ``python -m experiments.bench_train``.
+
+Unlike :mod:`experiments.bench_models` (one jitted step on random tensors), this times what a
+training run executes: :func:`jgppn.training.run_epoch` (shuffling, the ``lax.scan`` over
+batches, clipped RMSprop, per-batch %Opt/%Suc, then the validation pass) and
+:func:`jgppn.training.evaluate_params` (forward + the exact %Opt/%Suc metric), on a generated
+15x15 NEWS dataset, after compilation, with ``block_until_ready``.
+
+Columns: train mazes/s (training mazes of an epoch / the epoch's time, its short validation
+pass of one batch included), eval mazes/s, and compile seconds of an epoch and of evaluation.
+Best of ``--repeats`` timings; the bracketed ``[cpu]`` numbers divide by this process's CPU
+time over the cores instead of the wall clock (an idle-machine estimate when other processes
+share the cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+
+from jgppn.data import build_dataset
+from jgppn.models import PlannerConfig
+from jgppn.training import (
+    HParams,
+    TrainConfig,
+    check_hparams,
+    jit_evaluate,
+    jit_init_state,
+    jit_run_epoch,
+    prepare_data,
+)
+
+CORES = len(os.sched_getaffinity(0))
+
+VARIANTS = {
+    "gppn": PlannerConfig(model="gppn", k=20, f=9),
+    "gppn-bf16": PlannerConfig(model="gppn", k=20, f=9, dtype="bfloat16"),
+    "vin": PlannerConfig(model="vin", k=20, f=5),
+    "vin-bf16": PlannerConfig(model="vin", k=20, f=5, dtype="bfloat16"),
+    "hypervin": PlannerConfig(model="hypervin", k=20, f=3),
+}
+
+
+def timed(fn, repeats: int) -> tuple[float, float]:
+    """Best (wall seconds, process CPU seconds / cores) of ``repeats`` calls of ``fn``."""
+    best_wall = best_cpu = float("inf")
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn())
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, (time.process_time() - cpu) / CORES)
+    return best_wall, best_cpu
+
+
+def bench(planner: PlannerConfig, data, batches: int, batch_size: int, repeats: int) -> dict:
+    config = TrainConfig(planner=planner, batch_size=batch_size, eval_batch_size=batch_size)
+    hparams = check_hparams(HParams())
+    state = jit_init_state(config, jax.random.key(0), hparams, data.train)
+
+    tic = time.perf_counter()
+    epoch = jit_run_epoch.lower(config, state, hparams, data).compile()
+    compile_train = time.perf_counter() - tic
+    tic = time.perf_counter()
+    evaluate = jit_evaluate.lower(config, state.params, data.test).compile()
+    compile_eval = time.perf_counter() - tic
+
+    holder = [state]
+
+    def one_epoch():
+        holder[0], metrics = epoch(holder[0], hparams, data)
+        return metrics
+
+    one_epoch()
+    train_wall, train_cpu = timed(one_epoch, repeats)
+    evaluate(holder[0].params, data.test)
+    eval_wall, eval_cpu = timed(lambda: evaluate(holder[0].params, data.test), repeats)
+    n_train, n_eval = batches * batch_size, data.test.mazes.shape[0]
+    return {"train": n_train / train_wall, "train_cpu": n_train / train_cpu,
+            "eval": n_eval / eval_wall, "eval_cpu": n_eval / eval_cpu,
+            "compile_train": compile_train, "compile_eval": compile_eval}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", default="gppn,vin",
+                        help=f"comma-separated, from {','.join(VARIANTS)}")
+    parser.add_argument("--batches", type=int, default=6, help="training batches per epoch")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--eval-mazes", type=int, default=128)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    names = [m.strip() for m in args.models.split(",") if m.strip()]
+    unknown = [m for m in names if m not in VARIANTS]
+    if unknown or not names:
+        parser.error(f"unknown --models {unknown or args.models!r}; choose from "
+                     f"{', '.join(VARIANTS)}")
+    if min(args.batches, args.batch_size, args.eval_mazes, args.repeats) < 1:
+        parser.error("--batches, --batch-size, --eval-mazes and --repeats must be >= 1")
+
+    dataset = build_dataset(0, "news", 15, args.batches * args.batch_size, args.batch_size,
+                            args.eval_mazes, progress=False)
+    data = prepare_data(dataset)
+    print(f"jax {jax.__version__} on {CORES} CPU cores ({jax.default_backend()}); 15x15 NEWS, "
+          f"batch {args.batch_size}, {args.batches} batches + {args.batch_size} validation "
+          f"mazes per epoch, eval on {args.eval_mazes} mazes; load average "
+          f"{os.getloadavg()[0]:.1f} at start")
+    head = ["model", "train mazes/s", "[cpu]", "eval mazes/s", "[cpu]", "compile epoch s",
+            "compile eval s"]
+    print("| " + " | ".join(head) + " |\n|---|" + "---:|" * (len(head) - 1), flush=True)
+    for name in names:
+        p = VARIANTS[name]
+        r = bench(p, data, args.batches, args.batch_size, args.repeats)
+        label = f"{name} K={p.k} F={p.f}"
+        print(f"| {label} | {r['train']:.1f} | {r['train_cpu']:.1f} | {r['eval']:.1f} | "
+              f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} |",
+              flush=True)
+    print(f"load average at end: {os.getloadavg()[0]:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
