@@ -21,14 +21,14 @@ from jgppn.planning import (
 from jgppn.run import fit
 from jgppn.sweep import run_sweep, sweep_train
 from jgppn.sweep_spec import SweepSpec
-from jgppn.training import HParams, TrainConfig, make_train, prepare_data
+from jgppn.training import HParams, TrainConfig, make_train, prepare_data, train_run
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Dataset", "HParams", "PlannerConfig", "Split", "SweepSpec", "TrainConfig",
     "build_dataset", "count_params", "fit", "load_dataset", "make_planner", "make_train",
-    "prepare_data", "run_sweep", "save_dataset", "sweep_train",
+    "prepare_data", "run_sweep", "save_dataset", "sweep_train", "train_run",
     "DIFFDRIVE", "MOORE", "NEWS", "Mechanism", "PolicyMetrics", "actions_from_logits",
     "generate_maze", "generate_mazes", "generate_mazes_and_goals", "get_mechanism",
     "optimal_action_mask", "optimal_actions", "optimal_distances", "optimal_labels",

@@ -65,6 +65,42 @@ def _float_row(metrics) -> dict:
             for name, v in metrics._asdict().items()}
 
 
+def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: bool) -> None:
+    """Claim ``run_dir`` for the run described by ``record`` (written to ``config.json``).
+
+    A directory that already holds a run is refused unless ``resume``, and then only if its
+    ``compare`` entries equal ``record``'s, so nothing written before is overwritten.
+    """
+    config_path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(config_path):
+        write_json(config_path, record)
+        return
+    if not resume:
+        raise RunError(f"{run_dir} already holds a run; pass resume (--resume) to continue "
+                       "it, or choose another output directory")
+    before = read_json(config_path)
+    for name in compare:
+        if before.get(name) != record[name]:
+            raise RunError(f"{run_dir} was started with {name}={before.get(name)!r}, "
+                           f"now {record[name]!r}: resume needs the same settings")
+
+
+def restore_or_reset(mgr, state, history_path: str, resume: bool):
+    """``(state, rows)``: the last checkpoint of ``mgr`` and the history rows up to it when
+    resuming (later rows are dropped from the file), else ``state`` and a removed history."""
+    if resume and checkpoint.latest_step(mgr) is not None:
+        state = checkpoint.restore(mgr, state)
+        done = int(state.epoch)
+        rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done] if os.path.exists(
+            history_path) else []
+        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
+            handle.writelines(json.dumps(r) + "\n" for r in rows)
+        return state, rows
+    if os.path.exists(history_path):
+        os.remove(history_path)
+    return state, []
+
+
 def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.PathLike,
         hparams: HParams = HParams(), resume: bool = False, progress: bool = True,
         data_path: str | None = None, on_epoch=None) -> dict:
@@ -81,33 +117,13 @@ def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.Path
               "hparams": {k: float(v) for k, v in hparams._asdict().items()},
               "seed": int(seed), "data": data_path, "mechanism": dataset.mechanism,
               "size": dataset.size}
-    config_path = os.path.join(run_dir, "config.json")
     history_path = os.path.join(run_dir, "history.jsonl")
-    if os.path.exists(config_path):
-        if not resume:
-            raise RunError(f"{run_dir} already holds a run; pass resume (--resume) to continue "
-                           "it, or choose another output directory")
-        before = read_json(config_path)
-        for name in ("config", "hparams", "seed", "mechanism", "size"):
-            if before.get(name) != record[name]:
-                raise RunError(f"{run_dir} was started with {name}={before.get(name)!r}, "
-                               f"now {record[name]!r}: resume needs the same settings")
-    else:
-        write_json(config_path, record)
+    open_run_dir(run_dir, record, ("config", "hparams", "seed", "mechanism", "size"), resume)
 
     data = prepare_data(dataset)
     state = jit_init_state(config, jax.random.key(seed), hp, data.train)
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
-    rows = []
-    if resume and checkpoint.latest_step(mgr) is not None:
-        state = checkpoint.restore(mgr, state)
-        done = int(state.epoch)
-        rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done] if os.path.exists(
-            history_path) else []
-        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
-            handle.writelines(json.dumps(r) + "\n" for r in rows)
-    elif os.path.exists(history_path):
-        os.remove(history_path)
+    state, rows = restore_or_reset(mgr, state, history_path, resume)
 
     start = time.perf_counter()
     compiled = jit_run_epoch.lower(config, state, hp, data).compile()

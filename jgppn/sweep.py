@@ -92,6 +92,7 @@ from jgppn.training import (
     prepare_data,
     run_epoch,
     selected_model_metrics,
+    train_run,
 )
 
 AXIS = "runs"
@@ -196,13 +197,7 @@ def _sharded(fn: Callable, mesh: Mesh, chunk: int | None) -> Callable:
 
 def _train_one(config: TrainConfig, seed, hparams: HParams, data: TrainData):
     """One whole run, as :func:`jgppn.training.make_train`'s ``train`` computes it."""
-    state = init_state(config, jax.random.key(seed), hparams, data.train)
-    state, history = jax.lax.scan(lambda s, _: run_epoch(config, s, hparams, data), state,
-                                  None, length=config.epochs)
-    history = history._asdict()
-    history["epochs_to_reach"] = epochs_to_reach(history["val_opt"])
-    history.update(selected_model_metrics(config, state, data))
-    return state, history
+    return train_run(config, jax.random.key(seed), hparams, data)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -282,18 +282,24 @@ def selected_model_metrics(config: TrainConfig, state: TrainState, data: TrainDa
             "test_loss": test[0], "test_opt": test[1], "test_suc": test[2]}
 
 
-@partial(jax.jit, static_argnames="config")
-def _train(config: TrainConfig, key, hparams: HParams, data: TrainData):
-    state = init_state(config, key, hparams, data.train)
+def train_run(config, key, hparams: HParams, data, *, init=init_state, epoch=run_epoch,
+              final=selected_model_metrics):
+    """One whole run, pure and unjitted: init, ``config.epochs`` epochs as a ``lax.scan``, the
+    learning-speed epochs and the selected model's metrics -> ``(state, history)``.
 
-    def epoch(state, _):
-        return run_epoch(config, state, hparams, data)
-
-    state, history = jax.lax.scan(epoch, state, None, length=config.epochs)
+    ``init``/``epoch``/``final`` default to this module's 2D functions; the 3D trainer passes
+    its own. ``jax.vmap`` or ``lax.map`` it over keys and hparams for many runs.
+    """
+    state = init(config, key, hparams, data.train)
+    state, history = jax.lax.scan(lambda s, _: epoch(config, s, hparams, data), state, None,
+                                  length=config.epochs)
     history = history._asdict()
     history["epochs_to_reach"] = epochs_to_reach(history["val_opt"])
-    history.update(selected_model_metrics(config, state, data))
+    history.update(final(config, state, data))
     return state, history
+
+
+_train = jax.jit(train_run, static_argnames="config")
 
 
 def make_train(config: TrainConfig, data: TrainData):

@@ -46,11 +46,12 @@ import numpy as np
 import optax
 
 from jgppn import checkpoint
-from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
+from jgppn.fileio import append_jsonl, write_json
 from jgppn.mechanisms import get_mechanism
 from jgppn.metrics import _policy_distances, actions_from_logits, metrics_from_distances
 from jgppn.models import PlannerConfig, count_params
 from jgppn.planning import _optimal_distances
+from jgppn.run import RunError, open_run_dir, restore_or_reset
 from jgppn.training import (
     THRESHOLDS,
     HParams,
@@ -60,6 +61,7 @@ from jgppn.training import (
     cross_entropy,
     epochs_to_reach,
     make_optimizer,
+    train_run,
 )
 
 from .model import (
@@ -366,13 +368,8 @@ def selected_model_metrics(config: DoomTrainConfig, state: TrainState, data: Doo
 
 @partial(jax.jit, static_argnames="config")
 def _train(config: DoomTrainConfig, key, hparams: HParams, data: DoomData):
-    state = init_state(config, key, hparams, data.train)
-    state, history = jax.lax.scan(lambda s, _: run_epoch(config, s, hparams, data), state,
-                                  None, length=config.epochs)
-    history = history._asdict()
-    history["epochs_to_reach"] = epochs_to_reach(history["val_opt"])
-    history.update(selected_model_metrics(config, state, data))
-    return state, history
+    return train_run(config, key, hparams, data, init=init_state, epoch=run_epoch,
+                     final=selected_model_metrics)
 
 
 def make_train(config: DoomTrainConfig, data: DoomData):
@@ -571,10 +568,6 @@ def stream_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams, d
 
 # ---------------------------------------------------------------------------- the driver
 
-class RunError(ValueError):
-    """A run directory that cannot be used as asked; the message says why."""
-
-
 def _row(metrics: EpochMetrics) -> dict:
     return {name: (bool(v) if name == "diverged" else float(v))
             for name, v in metrics._asdict().items()}
@@ -615,19 +608,8 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
     record = {"config": config_to_dict(config),
               "hparams": {k: float(v) for k, v in hparams._asdict().items()},
               "seed": int(seed), "data": data_dir, "data_config": data_config}
-    config_path = os.path.join(run_dir, "config.json")
     history_path = os.path.join(run_dir, "history.jsonl")
-    if os.path.exists(config_path):
-        if not resume:
-            raise RunError(f"{run_dir} already holds a run; resume it or choose another "
-                           "directory")
-        before = read_json(config_path)
-        for name in ("config", "hparams", "seed", "data_config"):
-            if before.get(name) != record[name]:
-                raise RunError(f"{run_dir} was started with {name}={before.get(name)!r}, now "
-                               f"{record[name]!r}: resume needs the same settings")
-    else:
-        write_json(config_path, record)
+    open_run_dir(run_dir, record, ("config", "hparams", "seed", "data_config"), resume)
 
     tic = time.perf_counter()
     data = None
@@ -642,18 +624,10 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
     program = dataclasses.replace(config, epochs=1)
     state = jit_init_state(program, jax.random.key(seed), hp, sample)
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
-    rows = []
-    if resume and checkpoint.latest_step(mgr) is not None:
-        # Restored arrays are "committed" to a device; fresh ones are not, and jit compiles
-        # anew for the difference. A host round trip makes them fresh (the state is small).
-        state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), checkpoint.restore(mgr, state))
-        done = int(state.epoch)
-        rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done] if os.path.exists(
-            history_path) else []
-        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
-            handle.writelines(json.dumps(r) + "\n" for r in rows)
-    elif os.path.exists(history_path):
-        os.remove(history_path)
+    state, rows = restore_or_reset(mgr, state, history_path, resume)
+    # Restored arrays are "committed" to a device; fresh ones are not, and jit compiles anew
+    # for the difference. A host round trip makes them fresh (the state is small).
+    state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
 
     compile_seconds = 0.0
     if data is not None:
