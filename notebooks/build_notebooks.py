@@ -1,0 +1,271 @@
+"""Write the notebooks of this folder from the cell sources below, with no outputs.
+
+    .venv/bin/python notebooks/build_notebooks.py
+
+Edit the cells here (or in Jupyter, then clear the outputs) and commit the .ipynb files
+with outputs cleared. Plotting code lives in ``jgppn.plot``, scale and planner probes in
+``jgppn.notebook``, so the cells stay short.
+"""
+
+from __future__ import annotations
+
+import os
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+SETUP = """\
+import os
+import time
+import warnings
+
+import jax
+import numpy as np
+
+import jgppn
+from jgppn import plot
+from jgppn.notebook import notebook_scale
+
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm without ipywidgets
+scale = notebook_scale(os.environ)  # JGPPN_NOTEBOOK_SCALE = tiny | small (default) | full
+print(scale)"""
+
+SCALE_NOTE = ("The scale is set by the environment variable `JGPPN_NOTEBOOK_SCALE`: `tiny` "
+              "(seconds, what CI runs), `small` (default, a few CPU minutes) or `full` (the "
+              "paper's setting, for an accelerator).")
+
+QUICKSTART = [
+    new_markdown_cell(f"""\
+# jgppn quick start
+
+Mazes and their exact solutions for each transition mechanism, then VIN and GPPN trained
+for a few epochs, their predicted policies, and the %Opt / %Suc table.
+
+{SCALE_NOTE}"""),
+    new_code_cell(SETUP + "\nfrom jgppn.notebook import train_planners"),
+    new_markdown_cell("""\
+## Mazes, exact distances and optimal policies
+
+One maze per mechanism (NEWS, Moore, differential drive): the maze with its goal (green), the
+exact shortest distance to the goal from every free cell (orientation 0, facing north, for
+differential drive) and an optimal action at every free cell (arrows; `R`/`L` are turns)."""),
+    new_code_cell("""\
+mechanisms = ("news", "moore", "diffdrive")
+fig, axes = plot._pyplot().subplots(len(mechanisms), 3, figsize=(10, 3.3 * len(mechanisms)))
+for row, mech in zip(axes, mechanisms):
+    mazes, goal_maps = jgppn.generate_mazes(jax.random.key(1), 1, scale.size, mech)
+    distances = jgppn.optimal_distances(mech, mazes, goal_maps)
+    actions = jgppn.optimal_actions(jax.random.key(2), mech, mazes, goal_maps)
+    big = jgppn.unreachable_distance(goal_maps.shape[1], scale.size)
+    plot.draw_maze(mazes[0], goal_maps[0], ax=row[0], title=f"{mech}: maze and goal")
+    plot.draw_values(mazes[0], distances[0, 0], goal_maps[0], ax=row[1], unreachable=big,
+                     title="exact distance to goal")
+    plot.draw_policy(mazes[0], actions[0], mech, goal=goal_maps[0], ax=row[2],
+                     title="optimal policy")
+fig.tight_layout()"""),
+    new_markdown_cell("""\
+## Train VIN and GPPN
+
+`make_train(config, data)` is one jit-compiled pure function of a key: init, every epoch
+(a `lax.scan` over shuffled batches, then validation), best-by-validation model selection
+and the selected model's test metrics."""),
+    new_code_cell("""\
+dataset = scale.dataset("news")
+data = jgppn.prepare_data(dataset)
+runs = train_planners(scale, data, ("vin", "gppn"))  # make_train per model
+ax = plot.plot_learning_curves([run.history["val_opt"] for run in runs.values()],
+                               labels=[m.upper() for m in runs], title="validation %Opt")"""),
+    new_markdown_cell("""\
+## A predicted policy and where it is not optimal
+
+Arrows: the greedy policy of each trained planner on one test maze. Red cells: free states
+from which following it does not reach the goal by a shortest path (what %Opt counts)."""),
+    new_code_cell("""\
+test = dataset.test
+logits = {m: jgppn.make_planner(run.config.planner).apply(
+              {"params": run.state.best_params}, test.mazes, test.goal_maps)
+          for m, run in runs.items()}
+actions = {m: jgppn.actions_from_logits(lg) for m, lg in logits.items()}
+i = int(np.argmax([(m > 0).sum() for m in test.mazes]))  # the test maze with most free cells
+fig, axes = plot._pyplot().subplots(1, 2, figsize=(9, 4.5))
+for ax, (m, a) in zip(axes, actions.items()):
+    plot.draw_policy_errors(test.mazes[i], test.goal_maps[i], a[i], "news", ax=ax,
+                            title=m.upper())
+fig.tight_layout()"""),
+    new_markdown_cell("## %Opt and %Suc on the test split"),
+    new_code_cell("""\
+k = scale.k
+vi = jgppn.value_iteration_actions("news", test.mazes, test.goal_maps, num_iterations=k)
+policies = {f"value iteration (K={k})": vi, **{m.upper(): a for m, a in actions.items()}}
+rows = []
+for name, a in policies.items():
+    metrics = jgppn.policy_metrics("news", test.mazes, test.goal_maps, a)
+    rows.append([name, f"{100 * float(metrics.optimal.mean()):.1f}",
+                 f"{100 * float(metrics.success.mean()):.1f}"])
+print(f"test split: {len(test)} mazes, {scale.size}x{scale.size}, trained on "
+      f"{len(dataset.train)} for {scale.epochs} epochs")
+print(plot.markdown_table(["policy", "%Opt", "%Suc"], rows))"""),
+]
+
+SEEDS = [
+    new_markdown_cell(f"""\
+# Random-seed sensitivity
+
+The paper (Table 5) reports that GPPN varies less between runs than VIN. Here every seed
+of one model trains in **one compiled program** (`jgppn.sweep_train`: the training function
+mapped over a run axis), then we compare learning curves of all seeds and mean ± std with
+the paper's numbers. The full study, with checkpoints and several K, is
+`python -m experiments.seed_sensitivity`.
+
+{SCALE_NOTE}"""),
+    new_code_cell(SETUP + """
+from experiments.seed_sensitivity import paper_seven_runs, paper_tables, paper_variance"""),
+    new_code_cell("""\
+dataset = scale.dataset("news")
+data = jgppn.prepare_data(dataset)
+seeds = list(range(scale.seeds))
+histories = {}
+for model in ("vin", "gppn"):
+    config = scale.train_config(model)
+    start = time.perf_counter()
+    _, histories[model] = jax.block_until_ready(jgppn.sweep_train(config, data, seeds))
+    print(f"{model.upper()} K={config.planner.k} F={config.planner.f}: {len(seeds)} seeds "
+          f"in one program, {time.perf_counter() - start:.1f} s (compile included)")"""),
+    new_markdown_cell("## Learning curves of every seed"),
+    new_code_cell("""\
+fig, axes = plot._pyplot().subplots(1, 2, figsize=(10, 3.6), sharey=True)
+for ax, (model, h) in zip(axes, histories.items()):
+    plot.plot_learning_curves(h["val_opt"], labels=[f"seed {s}" for s in seeds], ax=ax,
+                              mean_band=True, title=f"{model.upper()}: validation %Opt")
+fig.tight_layout()"""),
+    new_markdown_cell("""\
+## Mean ± std over seeds, next to the paper
+
+Ours: mean ± sample std over the seeds that did not diverge, of the last epoch's train
+%Opt (mean over that epoch's batches), validation %Opt, and the selected model's test %Opt.
+Paper: Table 5 (15x15, 100k mazes, 30 epochs, 3 runs, best F) at the same K, and for K=20
+the appendix's 7-run test %Opt. The scales differ, so compare the spread, not the level."""),
+    new_code_cell("""\
+tables = paper_tables()
+rows = []
+for model, h in histories.items():
+    ok = ~np.asarray(h["diverged"][:, -1])
+    paper = paper_variance(tables, model, scale.k, "news")
+    seven = paper_seven_runs(tables, model, "news") if scale.k == 20 else None
+    rows.append([model.upper(), scale.k, f"{int(ok.sum())}/{len(seeds)}",
+                 plot.mean_std(h["train_opt"][ok, -1]), plot.mean_std(h["val_opt"][ok, -1]),
+                 plot.mean_std(h["test_opt"][ok]),
+                 *(f"{paper[s][0]:.1f} ± {paper[s][1]:.1f}" if s in paper else "n/a"
+                   for s in ("train", "val")),
+                 f"{seven[0]:.1f} ± {seven[1]:.1f}" if seven else "n/a"])
+print(plot.markdown_table(["model", "K", "seeds ok", "train %Opt", "val %Opt", "test %Opt",
+                           "paper train", "paper val", "paper 7-run test"], rows))"""),
+]
+
+INSIDE = [
+    new_markdown_cell(f"""\
+# Inside the planner: how information propagates
+
+A VIN computes a value map `v^k` per iteration (the max over its q-channels), a GPPN an
+LSTM hidden state `h^k` (l_h channels per cell; here projected on the first principal
+component of the last one). Both start at the goal and spread outwards through the maze,
+`(F-1)/2` cells per iteration at most: the kernel size F sets the receptive field.
+
+{SCALE_NOTE}"""),
+    new_code_cell(SETUP + """
+from jgppn.notebook import (goal_influence, planner_intermediates, receptive_radius,
+                            train_planners)"""),
+    new_code_cell("""\
+dataset = scale.dataset("news")
+data = jgppn.prepare_data(dataset)
+runs = train_planners(scale, data, ("vin", "gppn"))  # make_train per model
+test = dataset.test
+distances = np.asarray(jgppn.optimal_distances("news", test.mazes, test.goal_maps))
+big = jgppn.unreachable_distance(1, scale.size)
+i = int(np.argmax(np.where(distances < big, distances, 0).max(axis=(1, 2, 3))))  # longest path
+maze, goal_map = test.mazes[i], test.goal_maps[i]
+inters = {m: planner_intermediates(run.config.planner, run.state.best_params,
+                                   test.mazes[i:i + 1], test.goal_maps[i:i + 1])[1]
+          for m, run in runs.items()}  # the maps after each iteration, for maze i
+ax = plot.draw_values(maze, distances[i, 0], goal_map, unreachable=big,
+                      title="exact distance to the goal")"""),
+    new_markdown_cell("## VIN: the value map after each iteration"),
+    new_code_cell("""\
+values = np.asarray(inters["vin"]["v"][:, 0, 0])  # [K, S, S]
+fig = plot.image_grid(values, maze, columns=5, goal=goal_map, shared_scale=True,
+                      titles=[f"v^{k + 1}" for k in range(len(values))],
+                      suptitle="VIN value map v^k")"""),
+    new_markdown_cell("""\
+## GPPN: the hidden state after each iteration (first principal component)
+
+Projected on the first principal component of `h^K` (fitted over the free cells). It is
+dominated by local structure (which way a corridor runs): the goal's part is shown next."""),
+    new_code_cell("""\
+hidden = np.asarray(inters["gppn"]["h"][:, 0])  # [K, S, S, l_h]
+projection = plot.first_principal_component(hidden, mask=maze, fit_on=-1)  # PC of h^K
+fig = plot.image_grid(projection, maze, columns=5, goal=goal_map, shared_scale=True,
+                      titles=[f"h^{k + 1} (PC 1)" for k in range(len(hidden))],
+                      suptitle="GPPN hidden state h^k on its first principal component")"""),
+    new_markdown_cell("""\
+## Where the goal has been felt
+
+The hidden state mixes the goal signal with the local maze structure. Removing the goal
+from the input isolates the goal's part: `log10 |state(goal) - state(no goal)|` (max over
+channels) after each iteration, for the trained VIN (top) and GPPN (bottom). Blank cells
+have not heard of the goal yet."""),
+    new_code_cell("""\
+waves = [np.asarray(goal_influence(run.config.planner, run.state.best_params, maze,
+                                   goal_map)) for run in runs.values()]  # [K, S, S] each
+logs = np.log10(np.maximum(np.concatenate(waves), 1e-12))
+logs[logs < -11] = np.nan  # no change at all: the goal has not arrived
+fig = plot.image_grid(logs, maze, columns=scale.k, goal=goal_map, shared_scale=True,
+                      titles=[f"{m.upper()} k={k + 1}" for m in runs for k in range(scale.k)],
+                      figsize_per_cell=1.5, cmap="magma",
+                      suptitle="log10 |change of the state when the goal is removed|")"""),
+    new_markdown_cell("""\
+## The effect of F on the receptive field
+
+Blue: cells whose recurrent state depends on the goal after k iterations (a forward-mode
+derivative of the state along the goal input, for an untrained GPPN: the reach is
+architectural). Dashed: the square the convolutions can reach,
+`2 + (k - 1)(F - 1)/2` cells from the goal; white cells inside it depend on the goal too
+weakly to change a float32 state. The convolutions ignore walls: the field is a square, and
+a larger F covers the maze in fewer iterations."""),
+    new_code_cell("""\
+fs = (3, 5, 7)
+ks = sorted({1, 2, max(2, scale.k // 2), scale.k})
+influence, radii = [], []
+for f in fs:
+    planner = scale.planner("gppn", f=f)
+    params = jgppn.make_planner(planner).init(jax.random.key(0), test.mazes[:1],
+                                              test.goal_maps[:1])["params"]
+    reach = np.asarray(goal_influence(planner, params, maze, goal_map))  # [K, S, S]
+    influence.append(reach[[k - 1 for k in ks]])
+    radii.append([receptive_radius(planner, k) for k in ks])
+fig = plot.receptive_field_grid(np.stack(influence), maze, goal_map, radii,
+                                row_labels=[f"F={f}" for f in fs],
+                                col_labels=[f"k={k}" for k in ks])"""),
+]
+
+
+def write(name: str, cells) -> str:
+    """Write ``cells`` as notebook ``name`` (outputs empty) next to this script."""
+    nb = new_notebook(cells=cells, metadata={
+        "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
+        "language_info": {"name": "python"}})
+    for index, cell in enumerate(nb.cells):  # stable ids: rebuilding changes no line
+        cell.id = f"{name.split('.')[0].replace('_', '-')}-{index}"
+    path = os.path.join(HERE, name)
+    nbformat.validate(nb)
+    with open(path, "w") as handle:
+        nbformat.write(nb, handle)
+    return path
+
+
+if __name__ == "__main__":
+    for name, cells in (("quickstart.ipynb", QUICKSTART),
+                        ("seed_sensitivity.ipynb", SEEDS),
+                        ("inside_the_planner.ipynb", INSIDE)):
+        print("wrote", write(name, cells))
