@@ -153,3 +153,13 @@ def receptive_radius(config: PlannerConfig, k: int) -> int:
     if config.model == "vin":
         return 1 + k * step
     raise ValueError(f"receptive_radius knows vin and gppn, not {config.model!r}")
+
+
+def longest_path_maze(mechanism: str, mazes, goal_maps) -> int:
+    """Index of the maze [N,S,S] / goal map [N,O,S,S] with the longest shortest path to its
+    goal (from a state that has one): the most telling one to draw."""
+    from jgppn.planning import optimal_distances, unreachable_distance
+
+    distances = optimal_distances(mechanism, mazes, goal_maps)
+    big = unreachable_distance(goal_maps.shape[1], goal_maps.shape[-1])
+    return int(jnp.argmax(jnp.where(distances < big, distances, 0).max(axis=(1, 2, 3))))

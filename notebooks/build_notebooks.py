@@ -16,21 +16,17 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
-SETUP = """\
-import os
-import time
-import warnings
 
-import jax
-import numpy as np
 
-import jgppn
-from jgppn import plot
-from jgppn.notebook import notebook_scale
+def setup(*imports: str) -> str:
+    """The first code cell: imports (plus ``imports``), then the scale from the environment."""
+    lines = ["import os", "import warnings", "", "import jax", "import numpy as np", "",
+             "import jgppn", "from jgppn import plot", *imports, "",
+             'warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no widgets',
+             "scale = notebook_scale(os.environ)  # JGPPN_NOTEBOOK_SCALE = tiny | small | full",
+             "print(scale)"]
+    return "\n".join(lines)
 
-warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm without ipywidgets
-scale = notebook_scale(os.environ)  # JGPPN_NOTEBOOK_SCALE = tiny | small (default) | full
-print(scale)"""
 
 SCALE_NOTE = ("The scale is set by the environment variable `JGPPN_NOTEBOOK_SCALE`: `tiny` "
               "(seconds, what CI runs), `small` (default, a few CPU minutes) or `full` (the "
@@ -44,7 +40,8 @@ Mazes and their exact solutions for each transition mechanism, then VIN and GPPN
 for a few epochs, their predicted policies, and the %Opt / %Suc table.
 
 {SCALE_NOTE}"""),
-    new_code_cell(SETUP + "\nfrom jgppn.notebook import train_planners"),
+    new_code_cell(setup("from jgppn.notebook import longest_path_maze, notebook_scale, "
+                        "train_planners")),
     new_markdown_cell("""\
 ## Mazes, exact distances and optimal policies
 
@@ -54,7 +51,7 @@ differential drive) and an optimal action at every free cell (arrows; `R`/`L` ar
     new_code_cell("""\
 mechanisms = ("news", "moore", "diffdrive")
 fig, axes = plot._pyplot().subplots(len(mechanisms), 3, figsize=(10, 3.3 * len(mechanisms)))
-for row, mech in zip(axes, mechanisms):
+for row, mech in zip(axes, mechanisms, strict=True):
     mazes, goal_maps = jgppn.generate_mazes(jax.random.key(1), 1, scale.size, mech)
     distances = jgppn.optimal_distances(mech, mazes, goal_maps)
     actions = jgppn.optimal_actions(jax.random.key(2), mech, mazes, goal_maps)
@@ -80,7 +77,8 @@ ax = plot.plot_learning_curves([run.history["val_opt"] for run in runs.values()]
     new_markdown_cell("""\
 ## A predicted policy and where it is not optimal
 
-Arrows: the greedy policy of each trained planner on one test maze. Red cells: free states
+Arrows: the greedy policy of each trained planner on the test maze with the longest
+shortest path. Red cells: free states
 from which following it does not reach the goal by a shortest path (what %Opt counts)."""),
     new_code_cell("""\
 test = dataset.test
@@ -88,9 +86,9 @@ logits = {m: jgppn.make_planner(run.config.planner).apply(
               {"params": run.state.best_params}, test.mazes, test.goal_maps)
           for m, run in runs.items()}
 actions = {m: jgppn.actions_from_logits(lg) for m, lg in logits.items()}
-i = int(np.argmax([(m > 0).sum() for m in test.mazes]))  # the test maze with most free cells
+i = longest_path_maze("news", test.mazes, test.goal_maps)
 fig, axes = plot._pyplot().subplots(1, 2, figsize=(9, 4.5))
-for ax, (m, a) in zip(axes, actions.items()):
+for ax, (m, a) in zip(axes, actions.items(), strict=True):
     plot.draw_policy_errors(test.mazes[i], test.goal_maps[i], a[i], "news", ax=ax,
                             title=m.upper())
 fig.tight_layout()"""),
@@ -120,8 +118,10 @@ the paper's numbers. The full study, with checkpoints and several K, is
 `python -m experiments.seed_sensitivity`.
 
 {SCALE_NOTE}"""),
-    new_code_cell(SETUP + """
-from experiments.seed_sensitivity import paper_seven_runs, paper_tables, paper_variance"""),
+    new_code_cell("import time\n\n" + setup(
+        "from jgppn.notebook import notebook_scale",
+        "from experiments.seed_sensitivity import paper_seven_runs, paper_tables, "
+        "paper_variance")),
     new_code_cell("""\
 dataset = scale.dataset("news")
 data = jgppn.prepare_data(dataset)
@@ -136,7 +136,7 @@ for model in ("vin", "gppn"):
     new_markdown_cell("## Learning curves of every seed"),
     new_code_cell("""\
 fig, axes = plot._pyplot().subplots(1, 2, figsize=(10, 3.6), sharey=True)
-for ax, (model, h) in zip(axes, histories.items()):
+for ax, (model, h) in zip(axes, histories.items(), strict=True):
     plot.plot_learning_curves(h["val_opt"], labels=[f"seed {s}" for s in seeds], ax=ax,
                               mean_band=True, title=f"{model.upper()}: validation %Opt")
 fig.tight_layout()"""),
@@ -174,9 +174,10 @@ component of the last one). Both start at the goal and spread outwards through t
 `(F-1)/2` cells per iteration at most: the kernel size F sets the receptive field.
 
 {SCALE_NOTE}"""),
-    new_code_cell(SETUP + """
-from jgppn.notebook import (goal_influence, planner_intermediates, receptive_radius,
-                            train_planners)"""),
+    new_code_cell(setup("from jgppn.notebook import (goal_influence, longest_path_maze, "
+                        "notebook_scale,",
+                        "                            planner_intermediates, receptive_radius, "
+                        "train_planners)")),
     new_code_cell("""\
 dataset = scale.dataset("news")
 data = jgppn.prepare_data(dataset)
@@ -184,7 +185,7 @@ runs = train_planners(scale, data, ("vin", "gppn"))  # make_train per model
 test = dataset.test
 distances = np.asarray(jgppn.optimal_distances("news", test.mazes, test.goal_maps))
 big = jgppn.unreachable_distance(1, scale.size)
-i = int(np.argmax(np.where(distances < big, distances, 0).max(axis=(1, 2, 3))))  # longest path
+i = longest_path_maze("news", test.mazes, test.goal_maps)
 maze, goal_map = test.mazes[i], test.goal_maps[i]
 inters = {m: planner_intermediates(run.config.planner, run.state.best_params,
                                    test.mazes[i:i + 1], test.goal_maps[i:i + 1])[1]

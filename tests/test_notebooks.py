@@ -105,3 +105,14 @@ def test_notebook_is_committed_without_outputs(name):
     for cell in notebook.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None
+
+
+def test_longest_path_maze_picks_the_farthest_goal():
+    from jgppn import optimal_distances
+    from jgppn.notebook import longest_path_maze
+
+    mazes, goal_maps = generate_mazes(jax.random.key(6), 6, 9, "news")
+    i = longest_path_maze("news", mazes, goal_maps)
+    distances = np.asarray(optimal_distances("news", mazes, goal_maps))
+    longest = np.where(distances < 81, distances, 0).max(axis=(1, 2, 3))
+    assert longest[i] == longest.max()
