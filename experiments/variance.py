@@ -1,0 +1,96 @@
+"""Table 5 (table:variance): random-seed sensitivity, via ``experiments.seed_sensitivity``.
+
+    python -m experiments.variance --preset smoke|cpu|paper [--seeds N] [--out results]
+
+Runs :mod:`experiments.seed_sensitivity` (all seeds of a (model, K) as one vmapped program)
+at the preset below into ``OUT/variance/<preset>/`` (``<preset>-seeds<N>`` with ``--seeds``,
+e.g. 32 seeds on an accelerator: far beyond the paper's 3 and 7, at little extra cost when
+vmapped), then writes the common ``table.md`` / ``result.json`` for the report. The table
+puts the mean ± std over seeds of the final train and validation %Opt next to Table 5's.
+
+Presets:
+
+- ``smoke``: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: seconds.
+- ``cpu``: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not 30),
+  l_h 32 / l_q 64, NEWS, K in {4, 8, 12}, F 5 (VIN) / 7 (GPPN), 8 seeds (not 3): 48 runs,
+  about 20-30 minutes on 2 cores (estimated).
+- ``paper``: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q 600, K in
+  {5, 10, 15, 20}, the paper's best F per K, 3 seeds.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from jgppn import reproduce as rp
+
+ARGS = {
+    "smoke": ["--preset", "smoke", "--size", "7", "--train-size", "32", "--valid-size", "16",
+              "--test-size", "16", "--l-h", "8", "--l-q", "8", "--epochs", "1",
+              "--batch-size", "16", "--eval-batch-size", "16", "--ks", "3", "--fs", "3",
+              "--seeds", "1"],
+    "cpu": ["--preset", "cpu", "--size", "9", "--train-size", "4000", "--valid-size", "500",
+            "--test-size", "500", "--l-h", "32", "--l-q", "64", "--epochs", "10",
+            "--ks", "4,8,12", "--fs", "vin=5,gppn=7", "--seeds", "8"],
+    "paper": ["--preset", "paper"],
+}
+NOTES = {
+    "smoke": "smoke preset: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: "
+             "checks the pipeline, the numbers mean nothing.",
+    "cpu": "cpu preset: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not "
+           "30), l_h 32 / l_q 64, NEWS only, K in {4, 8, 12}, F 5 (VIN) / 7 (GPPN), 8 seeds "
+           "(not 3); about 20-30 minutes on 2 cores (estimated from measured speeds).",
+    "paper": "paper preset: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q "
+             "600, K in {5, 10, 15, 20}, best F per K, 3 seeds.",
+}
+
+
+def main(argv=None) -> int:
+    parser = rp.parser_for("python -m experiments.variance", __doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, help="seed count instead of the preset's")
+    args = parser.parse_args(argv)
+    try:
+        rp.check_preset(args.preset)
+        if args.seeds is not None and args.seeds < 1:
+            raise rp.ReproduceError(f"--seeds must be >= 1, got {args.seeds}")
+        rp.parse_chunk(args.chunk)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from experiments import seed_sensitivity
+
+    tag = args.preset if args.seeds is None else f"{args.preset}-seeds{args.seeds}"
+    out_dir = rp.result_dir(args.out, "variance", tag)
+    inner = [*ARGS[args.preset], "--out", out_dir, "--resume", "--data-dir", args.data_dir,
+             "--chunk", args.chunk, "--models", "vin,gppn"]
+    if args.seeds is not None:
+        inner += ["--seeds", str(args.seeds)]
+    if args.quiet:
+        inner.append("--quiet")
+    code = seed_sensitivity.main(inner)
+    if code != 0:
+        return code
+    return write_common(out_dir, args.preset, tag, args.seeds)
+
+
+def write_common(out_dir: str, preset: str, tag: str, seeds: int | None) -> int:
+    """table.md and result.json in the layout every other table writes."""
+    from jgppn.fileio import read_json
+
+    raw = read_json(os.path.join(out_dir, "seed_sensitivity.json"))
+    with open(os.path.join(out_dir, "seed_sensitivity.md")) as handle:
+        body = handle.read().split("\n", 1)[1]  # drop its own title
+    note = NOTES[preset] + (f" Run with {seeds} seeds." if seeds is not None else "")
+    text = rp.document(f"Table 5: seed variance ({tag})", preset, note, body, ["curves.png"])
+    cells = [{k: v for k, v in e.items() if not k.endswith("_curves")}
+             for e in raw["entries"]]
+    plan = rp.Plan((), note, raw["settings"])
+    rp.write_result(out_dir, "variance", "Table 5: seed variance", preset, plan,
+                    rp.Rendered(text, cells), cells)
+    print(f"wrote {out_dir}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

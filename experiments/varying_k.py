@@ -1,0 +1,27 @@
+"""Table 2 (table:2d-varying-k): test %Opt / %Suc per iteration count K at the best F per K.
+
+    python -m experiments.varying_k --preset smoke|cpu|paper [--out results]
+
+Reads the K x F sweep of ``experiments.varying_k_f`` (trained once, shared): for every model,
+mechanism and K, the F with the best validation %Opt, its test %Opt and %Suc next to the
+paper's. Presets: those of ``experiments.varying_k_f`` (``cpu``: 9x9, 4k mazes, 10 epochs,
+l_h 32 / l_q 64, NEWS, K in {4, 8, 12} x F in {3, 5, 7}, about 15-30 minutes on 2 cores, estimated).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from experiments.varying_f import best_per_render
+from jgppn import reproduce as rp
+
+EXPERIMENT = rp.Experiment("2d-varying-k", "Table 2: varying K", rp.kf_plan, best_per_render(
+    "Table 2: varying K (best F per K)", "table:2d-varying-k", "k", "f"))
+
+
+def main(argv=None) -> int:
+    return rp.cli(EXPERIMENT, argv, __doc__)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,541 @@
+"""Reproducing the paper's tables and figures: presets, cached sweeps, tables next to the paper.
+
+The pipeline every ``experiments.<table>`` module runs (:func:`run_experiment`):
+
+1. **plan** ``(preset, paper tables) -> Plan``: the :class:`~jgppn.sweep_spec.SweepSpec` s of
+   the table at that scale (``smoke`` | ``cpu`` | ``paper``, see :data:`SCALES`) and a note
+   that states what the preset reduces and how long it takes.
+2. **run**: each spec is a :func:`jgppn.sweep.run_sweep` in ``OUT/sweeps/<preset>/<spec>/``,
+   always resumed, so an interrupted run continues and finished groups (cells) are skipped.
+   A spec's directory name carries a hash of its contents, so tables that need the same
+   training (Tables 1-3 and the two K x F figures; train size, learning speed and maze size
+   at the best setting) share one set of runs.
+3. **render** ``(Outcome, Plan, tables) -> Rendered``: markdown with every cell next to the
+   paper's value from ``experiments/paper_tables.json``, the cells as JSON, matplotlib figures.
+4. **write** (atomically) ``OUT/<name>/<preset>/``: ``result.json`` (preset, note, raw rows,
+   cells), ``table.md`` and the PNGs; :func:`collect_results` reads them back for the report.
+
+Only pure helpers and frozen dataclasses; nothing global is mutated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from jgppn.fileio import atomic_open, read_json, write_json
+from jgppn.sweep_spec import SweepSpec
+
+PRESETS = ("smoke", "cpu", "paper")
+PRESET_RANK = {"paper": 0, "cpu": 1, "smoke": 2}
+MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
+MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
+PAPER_TABLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                            "experiments", "paper_tables.json")
+
+
+class ReproduceError(ValueError):
+    """Bad input to a reproduction command; the message says what and how to fix it."""
+
+
+# ----------------------------------------------------------------------------- paper values
+
+def load_paper_tables(path: str | os.PathLike = PAPER_TABLES) -> dict:
+    """The ``tables`` mapping of a paper_tables.json file."""
+    try:
+        with open(path) as handle:
+            return json.load(handle)["tables"]
+    except (OSError, json.JSONDecodeError, KeyError) as err:
+        raise ReproduceError(f"cannot read the paper's tables from {path}: {err}") from None
+
+
+def paper_rows(tables: Mapping, key: str, **match) -> list[dict]:
+    """Rows of table ``key`` whose fields equal ``match`` (``model`` in jgppn's names)."""
+    if "model" in match:
+        match = {**match, "model": MODEL_NAMES.get(match["model"], match["model"])}
+    return [r for r in tables.get(key, {}).get("rows", [])
+            if all(r.get(k) == v for k, v in match.items())]
+
+
+def paper_value(tables: Mapping, key: str, metric: str = "opt", **match) -> float | None:
+    """The one value of ``metric`` in the matching row (None: absent or diverged)."""
+    rows = paper_rows(tables, key, **match)
+    return rows[0].get(metric) if len(rows) == 1 else None
+
+
+def paper_best_kf(tables: Mapping, model: str, mechanism: str) -> tuple[int, int]:
+    """The paper's best (K, F) for ``model`` and ``mechanism`` (Table 3's bold cell)."""
+    rows = [r for r in paper_rows(tables, "table:2d-varying-k-f", model=model,
+                                  mechanism=mechanism) if r.get("opt") is not None]
+    if not rows:
+        raise ReproduceError(f"no (K, F) of {model} / {mechanism} in table:2d-varying-k-f")
+    best = max(rows, key=lambda r: (r["opt"], r.get("best", False)))
+    return best["K"], best["F"]
+
+
+# ----------------------------------------------------------------------------- scales
+
+@dataclass(frozen=True)
+class Scale:
+    """The shared scale of a preset: maze size, data, model width, epochs, the (K, F) grid."""
+
+    size: int
+    train_size: int
+    valid_size: int
+    test_size: int
+    epochs: int
+    l_h: int
+    l_q: int
+    batch_size: int = 32
+    eval_batch_size: int = 128
+    seeds: int = 1
+    mechanisms: tuple[str, ...] = ("news", "moore", "diffdrive")
+    ks: tuple[int, ...] = (5, 10, 15, 20, 30)
+    fs: tuple[int, ...] = (3, 5, 7, 9, 11)
+    # best (K, F) per model at this scale; None: the paper's best per mechanism (Table 3)
+    best: Mapping[str, tuple[int, int]] | None = None
+
+    def best_kf(self, tables: Mapping, model: str, mechanism: str) -> tuple[int, int]:
+        if self.best is None:
+            return paper_best_kf(tables, model, mechanism)
+        return tuple(self.best[model])
+
+
+SCALES = {
+    "smoke": Scale(size=7, train_size=32, valid_size=16, test_size=16, epochs=1, l_h=8, l_q=8,
+                   batch_size=16, eval_batch_size=16, mechanisms=("news",), ks=(3,), fs=(3,),
+                   best={"vin": (3, 3), "gppn": (3, 3), "hypervin": (3, 3)}),
+    "cpu": Scale(size=9, train_size=4000, valid_size=500, test_size=500, epochs=10, l_h=32,
+                 l_q=64, mechanisms=("news",), ks=(4, 8, 12), fs=(3, 5, 7),
+                 best={"vin": (12, 5), "gppn": (12, 7), "hypervin": (12, 3)}),
+    "paper": Scale(size=15, train_size=25000, valid_size=5000, test_size=5000, epochs=30,
+                   l_h=150, l_q=600),
+}
+CPU_NOTE = ("cpu preset: 9x9 mazes (not 15x15), 4k/500/500 mazes (not 25k/5k/5k), 10 epochs "
+            "(not 30), l_h 32 / l_q 64 (not 150 / 600), NEWS only, K in {4, 8, 12} and F in "
+            "{3, 5, 7}; best setting VIN (12, 5), GPPN (12, 7), Hyper-VIN (12, 3)")
+
+
+def scale_of(preset: str) -> Scale:
+    check_preset(preset)
+    return SCALES[preset]
+
+
+def check_preset(preset: str) -> str:
+    if preset not in PRESETS:
+        raise ReproduceError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    return preset
+
+
+def spec_key(spec: SweepSpec) -> str:
+    """``spec.name`` plus a hash of everything else that changes results (not data_dir)."""
+    body = {k: v for k, v in spec.to_dict().items() if k not in ("name", "data_dir")}
+    digest = hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:8]
+    return f"{spec.name}-{digest}"
+
+
+def make_spec(scale: Scale, name: str, **changes) -> SweepSpec:
+    """A SweepSpec at ``scale`` (size, data, widths, epochs, seeds), then ``changes``."""
+    base = dict(name=name, sizes=[scale.size], l_hs=[scale.l_h], l_qs=[scale.l_q],
+                seeds=scale.seeds, epochs=scale.epochs, batch_size=scale.batch_size,
+                eval_batch_size=scale.eval_batch_size, train_size=scale.train_size,
+                valid_size=scale.valid_size, test_size=scale.test_size)
+    return SweepSpec(**{**base, **changes})
+
+
+def kf_grid_specs(scale: Scale, models: Sequence[str] = ("vin", "gppn")) -> tuple:
+    """Table 3's sweep: every (K, F) of the scale's grid, per mechanism and model."""
+    return tuple(make_spec(scale, f"kf-{mechanism}-{model}", models=[model],
+                           mechanisms=[mechanism], ks=list(scale.ks), fs=list(scale.fs))
+                 for mechanism in scale.mechanisms for model in models)
+
+
+def best_setting_specs(scale: Scale, tables: Mapping, models: Sequence[str] = ("vin", "gppn"),
+                       **changes) -> tuple:
+    """One spec per (mechanism, model) at that model's best (K, F) for the scale."""
+    out = []
+    for mechanism in scale.mechanisms:
+        for model in models:
+            k, f = scale.best_kf(tables, model, mechanism)
+            out.append(make_spec(scale, f"best-{mechanism}-{model}", models=[model],
+                                 mechanisms=[mechanism], ks=[k], fs=[f], **changes))
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------- plan and run
+
+@dataclass(frozen=True)
+class Plan:
+    """What one preset of one table trains, and the note that states its scale."""
+
+    specs: tuple[SweepSpec, ...]
+    note: str
+    settings: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The runs of a plan: a row per run (``spec`` names its sweep) and per-group curves."""
+
+    preset: str
+    rows: tuple[dict, ...]
+    histories: Mapping[str, Mapping[str, np.ndarray]]  # "<spec>/<group>" -> metric -> [runs, E]
+    groups_run: int
+    groups_skipped: int
+
+
+@dataclass(frozen=True)
+class Rendered:
+    """A table's output: markdown body, its cells (ours next to the paper's), figures."""
+
+    markdown: str
+    cells: list[dict]
+    figures: Mapping[str, Any] = field(default_factory=dict)  # file name -> matplotlib figure
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A table or figure of the paper: how to plan it per preset and how to render it."""
+
+    name: str
+    title: str
+    plan: Callable[[str, Mapping], Plan]
+    render: Callable[[Outcome, Plan, Mapping], Rendered]
+    run: Callable | None = None  # (plan, sweep_root, data_dir, progress, chunk) -> Outcome
+
+
+def run_plan(plan: Plan, preset: str, sweep_root: str, data_dir: str = "data",
+             progress: bool = True, chunk="auto") -> Outcome:
+    """Run (or read back) every spec of ``plan`` into ``sweep_root/<preset>/<spec key>/``."""
+    from jgppn.sweep import run_sweep
+
+    rows, histories, ran, skipped = [], {}, 0, 0
+    for spec in plan.specs:
+        spec = spec.replace(data_dir=data_dir)
+        key = spec_key(spec)
+        result = run_sweep(spec, os.path.join(sweep_root, preset, key), resume=True,
+                           chunk=chunk, progress=progress)
+        rows.extend({**r, "spec": key} for r in result.rows)
+        histories.update({f"{key}/{g}": h for g, h in result.histories.items()})
+        ran += len(result.groups_run)
+        skipped += len(result.groups_skipped)
+    return Outcome(preset, tuple(rows), histories, ran, skipped)
+
+
+# ----------------------------------------------------------------------------- aggregation
+
+def mean_std(values: Iterable[float]) -> dict:
+    """Mean and sample std (None for fewer than two values) of the finite ``values``."""
+    array = np.asarray([v for v in values if v is not None and np.isfinite(v)], np.float64)
+    if array.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    std = float(array.std(ddof=1)) if array.size > 1 else None
+    return {"mean": float(array.mean()), "std": std, "n": int(array.size)}
+
+
+def aggregate(rows: Iterable[dict], keys: Sequence[str],
+              metrics: Sequence[str] = ("test_opt", "test_suc", "best_val_opt")) -> list[dict]:
+    """One entry per distinct ``keys`` value: each metric's mean ± std over the runs that did
+    not diverge (as percentages), run and divergence counts. Order of first appearance."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(tuple(row[k] for k in keys), []).append(row)
+    out = []
+    for key, members in groups.items():
+        ok = [r for r in members if not r["diverged"]]
+        entry = dict(zip(keys, key, strict=True))
+        entry.update(runs=len(members), diverged=len(members) - len(ok))
+        for name in metrics:
+            stat = mean_std(100.0 * r[name] for r in ok if r.get(name) is not None)
+            entry[name] = stat
+        out.append(entry)
+    return out
+
+
+def select_best(entries: Iterable[dict], by: Sequence[str],
+                score: str = "best_val_opt") -> list[dict]:
+    """Per distinct ``by`` value, the entry with the highest mean ``score`` (validation: the
+    test split never selects). Entries with no score (all diverged) lose to any other."""
+    best: dict[tuple, dict] = {}
+    for e in entries:
+        key = tuple(e[k] for k in by)
+        value = e[score]["mean"]
+        held = best.get(key)
+        if held is None or (value is not None and (held[score]["mean"] is None
+                                                   or value > held[score]["mean"])):
+            best[key] = e
+    return list(best.values())
+
+
+def top_n_curve(values: Iterable[float | None]) -> list[float]:
+    """Figure 2's curve: the mean of the ``n`` best values for n = 1, 2, ... (None dropped)."""
+    ranked = sorted((float(v) for v in values if v is not None), reverse=True)
+    return (np.cumsum(ranked) / np.arange(1, len(ranked) + 1)).tolist() if ranked else []
+
+
+# ----------------------------------------------------------------------------- markdown
+
+def fmt(value: float | None, digits: int = 1) -> str:
+    """A percentage cell: ``--`` for None (diverged or missing)."""
+    return "--" if value is None else f"{value:.{digits}f}"
+
+
+def fmt_stat(stat: Mapping, digits: int = 1) -> str:
+    """``mean ± std`` (just the mean for one run, ``--`` for none)."""
+    if stat is None or stat["mean"] is None:
+        return "--"
+    text = f"{stat['mean']:.{digits}f}"
+    return text if stat.get("std") is None else f"{text} ± {stat['std']:.{digits}f}"
+
+
+def pair(ours: str, paper: float | None) -> str:
+    """``ours (paper)`` for one cell of a grid table."""
+    return f"{ours} ({fmt(paper)})"
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(str(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def document(title: str, preset: str, note: str, body: str, figures: Iterable[str] = (),
+             outcome: Outcome | None = None) -> str:
+    """The markdown file of one table: title, preset and its scale, body, figure links."""
+    lines = [f"# {title}", "", f"**Preset: `{preset}`.** {note}", ""]
+    if outcome is not None:
+        lines += [f"Runs: {len(outcome.rows)} ({outcome.groups_run} groups trained now, "
+                  f"{outcome.groups_skipped} read back from the cache).", ""]
+    lines += [body.rstrip(), ""]
+    lines += [f"![{name}]({name})" for name in figures]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# ----------------------------------------------------------------------------- figures
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def curves_figure(panels: Sequence[tuple[str, Sequence[tuple[str, np.ndarray]]]],
+                  ylabel: str = "validation %Opt", title: str | None = None, columns: int = 3):
+    """Learning curves, one panel per ``(title, [(label, curve [runs, epochs]), ...])``; a
+    line per label (the mean over runs, a band of ±1 std when there are several)."""
+    plt = pyplot()
+    from matplotlib.ticker import MaxNLocator
+
+    columns = max(1, min(columns, len(panels)))
+    rows = -(-len(panels) // columns) if panels else 1
+    fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows),
+                             squeeze=False, sharey=True)
+    for ax, (panel_title, lines) in zip(axes.ravel(), panels, strict=False):
+        for label, curve in lines:
+            curve = 100.0 * np.atleast_2d(np.asarray(curve, float))
+            epochs = np.arange(1, curve.shape[1] + 1)
+            mean = np.nanmean(curve, axis=0)
+            (line,) = ax.plot(epochs, mean, marker="o" if len(epochs) < 4 else None,
+                              ms=3, lw=1.4, label=label)
+            if len(curve) > 1:
+                std = np.nanstd(curve, axis=0)
+                ax.fill_between(epochs, mean - std, mean + std, color=line.get_color(),
+                                alpha=0.15)
+        ax.set_title(panel_title, fontsize=9)
+        ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel(ylabel)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def history_of(outcome: Outcome, row: dict) -> Mapping[str, np.ndarray]:
+    """The per-group curves (metric -> [runs, epochs]) of the group of ``row``."""
+    return outcome.histories[f"{row['spec']}/{row['group']}"]
+
+
+def runs_curve(outcome: Outcome, rows: Iterable[dict], metric: str = "val_opt") -> np.ndarray:
+    """The ``metric`` curves [runs, epochs] of ``rows`` (they share one group's history)."""
+    rows = list(rows)
+    history = history_of(outcome, rows[0])
+    return np.asarray([history[metric][r["run"]] for r in rows])
+
+
+# ----------------------------------------------------------------------------- files
+
+def result_dir(out_root: str, name: str, preset: str) -> str:
+    return os.path.join(out_root, name, preset)
+
+
+def write_result(out_dir: str, experiment: str, title: str, preset: str, plan: Plan,
+                 rendered: Rendered, rows: Sequence[dict], extra: Mapping | None = None) -> dict:
+    """``result.json``, ``table.md`` and the PNGs of one table, each written atomically."""
+    from jgppn.plot import save
+
+    os.makedirs(out_dir, exist_ok=True)
+    for name, fig in rendered.figures.items():
+        save(fig, os.path.join(out_dir, name))
+    with atomic_open(os.path.join(out_dir, "table.md"), "w") as handle:
+        handle.write(rendered.markdown)
+    result = {"experiment": experiment, "title": title, "preset": preset, "note": plan.note,
+              "settings": dict(plan.settings), "cells": rendered.cells,
+              "figures": sorted(rendered.figures), "rows": list(rows), **(extra or {})}
+    write_json(os.path.join(out_dir, "result.json"), result)
+    return result
+
+
+def run_experiment(experiment: Experiment, preset: str, out_root: str = "results",
+                   data_dir: str = "data", progress: bool = True, chunk="auto",
+                   tables: Mapping | None = None) -> dict:
+    """Plan, run (resuming), render and write one table; returns its ``result.json``."""
+    check_preset(preset)
+    tables = load_paper_tables() if tables is None else tables
+    plan = experiment.plan(preset, tables)
+    sweep_root = os.path.join(out_root, "sweeps")
+    runner = experiment.run or run_plan
+    outcome = runner(plan, preset, sweep_root, data_dir=data_dir, progress=progress,
+                     chunk=chunk)
+    rendered = experiment.render(outcome, plan, tables)
+    return write_result(result_dir(out_root, experiment.name, preset), experiment.name,
+                        experiment.title, preset, plan, rendered, outcome.rows,
+                        {"groups_run": outcome.groups_run,
+                         "groups_skipped": outcome.groups_skipped})
+
+
+def collect_results(out_root: str) -> list[dict]:
+    """Every finished ``OUT/<name>/<preset>/result.json`` (with ``dir`` added), sorted by
+    experiment name, then paper before cpu before smoke."""
+    found = []
+    if not os.path.isdir(out_root):
+        return found
+    for name in sorted(os.listdir(out_root)):
+        base = os.path.join(out_root, name)
+        if name == "sweeps" or not os.path.isdir(base):
+            continue
+        for sub in sorted(os.listdir(base)):
+            path = os.path.join(base, sub, "result.json")
+            if os.path.exists(path):
+                result = read_json(path)
+                found.append({**result, "dir": os.path.join(base, sub)})
+    return sorted(found, key=lambda r: (r["experiment"], PRESET_RANK.get(r["preset"], 9),
+                                        r["dir"]))
+
+
+# ----------------------------------------------------------------------------- command line
+
+def parser_for(prog: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--preset", default="cpu",
+                        help=f"one of {', '.join(PRESETS)} (default cpu)")
+    parser.add_argument("--out", default="results", help="results root (default results/)")
+    parser.add_argument("--data-dir", default="data", help="dataset cache (default data/)")
+    parser.add_argument("--chunk", default="auto",
+                        help="runs at once per device: auto, all or an integer")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+def parse_chunk(text: str):
+    if text in ("auto", "all"):
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ReproduceError(f"--chunk: expected auto, all or an integer >= 1, got {text!r}")
+    return value
+
+
+def cli(experiment: Experiment, argv=None, doc: str | None = None) -> int:
+    """``python -m experiments.<name>``: run one table at ``--preset``; errors in one line."""
+    parser = parser_for(f"python -m experiments.{experiment.name.replace('-', '_')}",
+                        (doc or experiment.title).split("\n")[0])
+    args = parser.parse_args(argv)
+    try:
+        check_preset(args.preset)
+        result = run_experiment(experiment, args.preset, args.out, args.data_dir,
+                                progress=not args.quiet, chunk=parse_chunk(args.chunk))
+    except ValueError as err:  # ReproduceError, SweepSpecError, SweepError, DatasetError
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out_dir = result_dir(args.out, experiment.name, args.preset)
+    with open(os.path.join(out_dir, "table.md")) as handle:
+        print(handle.read())
+    print(f"wrote {out_dir}/ ({result['groups_run']} groups trained, "
+          f"{result['groups_skipped']} read back)")
+    return 0
+
+
+
+# ----------------------------------------------------------------------------- shared plans
+
+KF_NOTES = {
+    "smoke": "smoke preset: 7x7 mazes, 32/16/16 mazes, 1 epoch, l_h = l_q = 8, NEWS, K=3, "
+             "F=3 (a 1 x 1 grid): seconds; checks the pipeline, the numbers mean nothing.",
+    "cpu": CPU_NOTE + ": 18 runs, about 15-30 minutes on 2 CPU cores (estimated from "
+           "measured training speeds, not timed).",
+    "paper": "paper preset: the paper's setting: 15x15, 25k/5k/5k mazes, 30 epochs, lr 1e-3, "
+             "l_h 150 / l_q 600, all three mechanisms, K in {5, 10, 15, 20, 30} x F in "
+             "{3, 5, 7, 9, 11}, VIN and GPPN (150 runs; accelerator-sized).",
+}
+
+
+def kf_plan(preset: str, tables: Mapping) -> Plan:
+    """The K x F sweep behind Tables 1-3 and Figures 2-3 (shared, so trained once)."""
+    scale = scale_of(preset)
+    return Plan(kf_grid_specs(scale), KF_NOTES[preset],
+                {"ks": list(scale.ks), "fs": list(scale.fs), "size": scale.size,
+                 "mechanisms": list(scale.mechanisms), "train_size": scale.train_size,
+                 "epochs": scale.epochs, "l_h": scale.l_h, "l_q": scale.l_q})
+
+
+def kf_entries(outcome: Outcome) -> list[dict]:
+    """Mean ± std over seeds per (mechanism, model, K, F) of the K x F sweep."""
+    return aggregate(outcome.rows, ("mechanism", "model", "k", "f"))
+
+
+BEST_NOTES = {
+    "smoke": "smoke preset: 7x7 mazes, 32/16/16 mazes, 1 epoch, l_h = l_q = 8, NEWS, K=3, "
+             "F=3: seconds; checks the pipeline, the numbers mean nothing.",
+    "cpu": CPU_NOTE,
+    "paper": "paper preset: the paper's setting: 15x15, 25k/5k/5k mazes, 30 epochs, lr 1e-3, "
+             "l_h 150 / l_q 600, all three mechanisms, each model at the paper's best (K, F) "
+             "per mechanism (Table 3's bold cells).",
+}
+
+
+def best_plan(preset: str, tables: Mapping, note: str = "", models=("vin", "gppn"),
+              **changes) -> Plan:
+    """Each model at its best (K, F) per mechanism (shared by learning speed, train size and
+    maze size, which train the same runs at the scale's own size and data)."""
+    scale = scale_of(preset)
+    specs = best_setting_specs(scale, tables, models, **changes)
+    return Plan(specs, f"{BEST_NOTES[preset]} {note}".strip(),
+                {"mechanisms": list(scale.mechanisms), "size": scale.size,
+                 "train_size": scale.train_size, "epochs": scale.epochs,
+                 "models": list(models)})
+
+
+def pm(mean: float | None, std: float | None, digits: int = 1) -> str:
+    """``mean ± std`` of two numbers (``--`` without a mean)."""
+    return fmt_stat({"mean": mean, "std": std}, digits)

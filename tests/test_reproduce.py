@@ -1,0 +1,191 @@
+"""experiments.<table> end to end at the smoke preset, and the pure helpers of jgppn.reproduce."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+import pytest
+
+from experiments.run_all import STEPS
+from jgppn import reproduce as rp
+
+MODULES = STEPS  # (results directory, module), in run_all's order (shared runs first)
+FIGURES = {"2d-varying-maze-size": ["curves.png"], "2d-varying-train-size": ["curves.png"],
+           "sensitivity": ["sensitivity.png"], "stability": ["curves-news.png"],
+           "size-generalisation": ["generalisation.png"], "variance": ["curves.png"]}
+
+
+def _main(module: str):
+    import importlib
+
+    return importlib.import_module(f"experiments.{module}").main
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """Every module's smoke preset, run once into one results root."""
+    root = tmp_path_factory.mktemp("reproduce")
+    out, data = str(root / "results"), str(root / "data")
+    common = ["--preset", "smoke", "--out", out, "--data-dir", data, "--quiet"]
+    codes = {name: _main(module)(common) for name, module in MODULES}
+    return {"out": out, "data": data, "common": common, "codes": codes}
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(v) for v in re.findall(r"(?<![\w.])\d+\.\d(?![\d])", text)]
+
+
+@pytest.mark.parametrize("name", [n for n, _ in MODULES])
+def test_smoke_outputs(smoke, name):
+    assert smoke["codes"][name] == 0
+    out_dir = os.path.join(smoke["out"], name, "smoke")
+    with open(os.path.join(out_dir, "result.json")) as handle:
+        result = json.load(handle)
+    assert result["experiment"] == name and result["preset"] == "smoke"
+    assert result["cells"], "no cells"
+    assert "smoke preset" in result["note"]
+    with open(os.path.join(out_dir, "table.md")) as handle:
+        text = handle.read()
+    assert text.startswith("# ") and "Preset: `smoke`" in text
+    assert "|---|" in text
+    if name == "2d-learning-speed":  # epochs, not percentages: the paper's within 1..30
+        numbers = [int(v) for v in re.findall(r"\((\d+)\)", text)]
+        assert numbers and all(1 <= v <= 30 for v in numbers), numbers
+    else:
+        numbers = _numbers(text)
+        assert numbers and all(0.0 <= v <= 100.0 for v in numbers), numbers
+    for figure in FIGURES.get(name, []):
+        path = os.path.join(out_dir, figure)
+        assert f"]({figure})" in text
+        with open(path, "rb") as handle:
+            assert handle.read(8) == b"\x89PNG\r\n\x1a\n"
+        assert os.path.getsize(path) > 5000
+
+
+def test_paper_values_sit_next_to_ours(smoke):
+    """A cell of each table that the paper has carries the paper's number."""
+    tables = rp.load_paper_tables()
+    result = json.load(open(os.path.join(smoke["out"], "2d-varying-f", "smoke",
+                                         "result.json")))
+    cell = next(c for c in result["cells"] if (c["model"], c["F"]) == ("vin", 3))
+    assert cell["paper_opt"] == 93.4 == rp.paper_value(tables, "table:2d-varying-f", model="vin",
+                                                       F=3, mechanism="news")
+    assert 0.0 <= cell["opt"]["mean"] <= 100.0
+    text = open(os.path.join(smoke["out"], "lr", "smoke", "table.md")).read()
+    assert "(92.0)" in text and "(99.0)" in text  # Table 8, NEWS, lr 1e-3
+    text = open(os.path.join(smoke["out"], "hypervin", "smoke", "table.md")).read()
+    assert "75.1 ± 11.4" in text and "Value Iteration" in text
+    result = json.load(open(os.path.join(smoke["out"], "2d-learning-speed", "smoke",
+                                         "result.json")))
+    assert {(c["model"], c["threshold"]): c["paper_epochs"] for c in result["cells"]}[
+        ("vin", 90)] == 17
+
+
+def test_rerun_skips_cached_cells(smoke):
+    for name, module in (("2d-varying-k-f", "varying_k_f"),
+                         ("size-generalisation", "size_generalisation")):
+        assert _main(module)(smoke["common"]) == 0
+        result = json.load(open(os.path.join(smoke["out"], name, "smoke", "result.json")))
+        assert result["groups_run"] == 0 and result["groups_skipped"] > 0
+
+
+def test_shared_runs_are_trained_once(smoke):
+    """Tables built on the same runs (K x F sweep; best setting) read them back."""
+    for name in ("2d-varying-k", "2d-varying-f", "sensitivity", "stability"):
+        result = json.load(open(os.path.join(smoke["out"], name, "smoke", "result.json")))
+        assert result["groups_run"] == 0, name
+    result = json.load(open(os.path.join(smoke["out"], "2d-varying-train-size", "smoke",
+                                         "result.json")))
+    assert result["groups_skipped"] == 2  # the learning-speed runs
+
+
+def test_report_gathers_everything(smoke):
+    from experiments import report
+
+    assert report.main(["--out", smoke["out"]]) == 0
+    text = open(os.path.join(smoke["out"], "REPORT.md")).read()
+    for name, _ in MODULES:
+        assert f"{name}/smoke" in text
+    assert "![sensitivity.png](sensitivity/smoke/sensitivity.png)" in text
+    assert text.count("`smoke`") >= len(MODULES)
+
+
+def test_bad_input_is_one_clear_error(capsys, tmp_path):
+    from experiments import report, run_all, varying_k
+
+    assert varying_k.main(["--preset", "huge", "--out", str(tmp_path)]) == 2
+    assert "unknown preset 'huge'" in capsys.readouterr().err
+    assert run_all.main(["--preset", "smoke", "--only", "table-99"]) == 2
+    assert "unknown table(s) ['table-99']" in capsys.readouterr().err
+    assert report.main(["--out", str(tmp_path), "--presets", "tiny"]) == 2
+    assert varying_k.main(["--preset", "smoke", "--chunk", "zero"]) == 2
+    assert "--chunk" in capsys.readouterr().err
+    assert not os.listdir(tmp_path)
+
+
+# ----------------------------------------------------------------------------- pure helpers
+
+def test_top_n_curve_by_hand():
+    assert rp.top_n_curve([50.0, None, 90.0, 70.0, 10.0]) == pytest.approx(
+        [90.0, 80.0, 70.0, 55.0])
+    assert rp.top_n_curve([None]) == []
+
+
+def test_aggregate_and_select_best():
+    rows = [{"k": 5, "f": 3, "test_opt": 0.5, "best_val_opt": 0.6, "diverged": False},
+            {"k": 5, "f": 3, "test_opt": 0.7, "best_val_opt": 0.8, "diverged": False},
+            {"k": 5, "f": 5, "test_opt": 0.9, "best_val_opt": 0.1, "diverged": False},
+            {"k": 5, "f": 7, "test_opt": 0.0, "best_val_opt": 0.0, "diverged": True}]
+    entries = rp.aggregate(rows, ("k", "f"), ("test_opt", "best_val_opt"))
+    assert [(e["f"], e["runs"], e["diverged"]) for e in entries] == [(3, 2, 0), (5, 1, 0),
+                                                                     (7, 1, 1)]
+    assert entries[0]["test_opt"]["mean"] == pytest.approx(60.0)
+    assert entries[0]["test_opt"]["std"] == pytest.approx(14.1421356)
+    assert entries[1]["test_opt"]["std"] is None and entries[2]["test_opt"]["mean"] is None
+    (best,) = rp.select_best(entries, ("k",))
+    assert best["f"] == 3  # by validation, not by test
+    assert rp.top_n_curve(e["test_opt"]["mean"] for e in entries) == pytest.approx([90, 75])
+
+
+def test_markdown_formatting():
+    assert rp.fmt(None) == "--" and rp.fmt(93.44) == "93.4"
+    assert rp.fmt_stat({"mean": 93.44, "std": 1.26}) == "93.4 ± 1.3"
+    assert rp.fmt_stat({"mean": 93.44, "std": None}) == "93.4"
+    assert rp.fmt_stat({"mean": None, "std": None}) == "--"
+    assert rp.pair("91.0", 93.9) == "91.0 (93.9)" and rp.pair("--", None) == "-- (--)"
+    assert rp.pm(75.1, 11.4) == "75.1 ± 11.4"
+    assert rp.markdown_table(["a", "b"], [[1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |\n"
+    text = rp.document("T", "cpu", "note.", "body", ["f.png"])
+    assert text == "# T\n\n**Preset: `cpu`.** note.\n\nbody\n\n![f.png](f.png)\n"
+
+
+def test_paper_lookups_and_spec_keys():
+    tables = rp.load_paper_tables()
+    assert rp.paper_best_kf(tables, "vin", "news") == (20, 5)
+    assert rp.paper_best_kf(tables, "gppn", "moore") in {(30, 9), (20, 9), (30, 11)}
+    assert rp.paper_value(tables, "table:2d-varying-k-f", model="vin", K=30, F=9,
+                          mechanism="diffdrive") is None  # diverged
+    scale = rp.scale_of("smoke")
+    a = rp.make_spec(scale, "x", ks=[3])
+    assert rp.spec_key(a) == rp.spec_key(a.replace(data_dir="elsewhere"))
+    assert rp.spec_key(a) != rp.spec_key(a.replace(epochs=2))
+    with pytest.raises(rp.ReproduceError, match="unknown preset"):
+        rp.scale_of("medium")
+
+
+def test_device_plan_fits_the_accelerator():
+    from experiments.run_all import device_plan
+
+    class Device:
+        def __init__(self, platform, gib):
+            self.platform, self.gib = platform, gib
+
+        def memory_stats(self):
+            return {"bytes_limit": self.gib * 2**30} if self.gib else None
+
+    assert device_plan([Device("cpu", None)])["chunk"] == "auto"
+    assert device_plan([Device("gpu", 80)] * 2) == {"platform": "gpu", "count": 2,
+                                                     "memory_gib": 80.0, "chunk": "all"}
+    assert device_plan([Device("gpu", 16)])["chunk"] == "4"
