@@ -15,12 +15,9 @@ import os
 import re
 import sys
 
+from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
 from jgppn.fileio import atomic_open
-
-ORDER = ("2d-varying-k-f", "2d-varying-k", "2d-varying-f", "variance", "2d-learning-speed",
-         "2d-varying-maze-size", "2d-varying-train-size", "sensitivity", "stability", "lr",
-         "hypervin", "size-generalisation")
 
 
 def build_report(results: list[dict], report_dir: str) -> str:

@@ -189,3 +189,31 @@ def test_device_plan_fits_the_accelerator():
     assert device_plan([Device("gpu", 80)] * 2) == {"platform": "gpu", "count": 2,
                                                      "memory_gib": 80.0, "chunk": "all"}
     assert device_plan([Device("gpu", 16)])["chunk"] == "4"
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+def test_long_presets_plan_valid_specs(preset):
+    """The cpu and paper presets build valid sweeps (nothing runs): grids as documented."""
+    import importlib
+
+    tables = rp.load_paper_tables()
+    plans = {name: importlib.import_module(f"experiments.{module}").EXPERIMENT.plan(
+        preset, tables) for name, module in MODULES if name != "variance"}
+    runs = {name: sum(s.num_runs() for s in plan.specs) for name, plan in plans.items()}
+    for name, plan in plans.items():
+        assert plan.specs and f"{preset} preset" in plan.note, name
+    if preset == "paper":
+        assert runs["2d-varying-k-f"] == 150 and runs["lr"] == 24
+        assert runs["hypervin"] == 3 * 2 * 7 and runs["2d-varying-train-size"] == 18
+        assert {s.train_size for s in plans["2d-varying-train-size"].specs} == {
+            10000, 25000, 100000}
+        large = [s for s in plans["2d-varying-maze-size"].specs if s.sizes == (28,)]
+        assert large and all(s.ks == (14, 28, 56) and s.epochs == 100 for s in large)
+        best = {(s.mechanisms[0], s.models[0]): (s.ks[0], s.fs[0])
+                for s in plans["2d-learning-speed"].specs}
+        assert best[("news", "vin")] == (20, 5)
+    else:
+        assert runs["2d-varying-k-f"] == 18 and runs["lr"] == 8 and runs["hypervin"] == 9
+    from experiments import variance
+
+    assert variance.NOTES[preset].startswith(f"{preset} preset")
