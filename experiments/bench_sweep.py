@@ -1,6 +1,6 @@
 """Throughput of vmapped sweeps: ``python -m experiments.bench_sweep [--quick]``.
 
-For 1, 4, 8 (and 16 with ``--runs 1,4,8,16``) GPPN and VIN seeds at the paper's settings
+For 1, 4, 8 and 16 (``--runs``) GPPN and VIN seeds at the paper's settings
 (15x15 NEWS, batch 32, l_h 150; GPPN K=20 F=9, VIN K=20 F=5, l_q 600), times the sweep's own
 compiled epoch program (:func:`jgppn.sweep.programs`: training over ``--batches`` batches,
 then the validation pass over 32 mazes) after compilation, and prints a markdown table:
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true",
                         help="small planners (K=10, l_h=32, l_q=64) instead of the paper's")
     parser.add_argument("--models", default="gppn,vin")
-    parser.add_argument("--runs", default="1,4,8", help="comma list of run counts")
+    parser.add_argument("--runs", default="1,4,8,16", help="comma list of run counts")
     parser.add_argument("--strategies", default="vmap,map", help="vmap and/or map")
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--batches", type=int, default=1, help="training batches per epoch")
