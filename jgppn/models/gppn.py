@@ -89,10 +89,14 @@ def _pad_to(x, axis: int, multiple: int):
 
 
 def _project(h, wts: GateWeights, grid):
-    """h [N,l_h] -> (z [N,4·l_h+F·F] = h·w, x [N,1] = ConvF×F(h) + b_x), float32."""
-    cols = wts.w.shape[1]
-    z = dense(h, _pad_to(wts.w, 1, 32))[:, :cols]
-    taps = z[:, wts.w_ih.shape[0]:].reshape(*grid, -1)
+    """h [N,l_h] -> (z [N,≥4·l_h+F·F] = h·w, x [N,1] = ConvF×F(h) + b_x), float32.
+
+    z keeps the zero columns of the padded weight (slicing them off costs a copy of z);
+    consumers read its first 4·l_h (gates) and next F·F (taps) columns.
+    """
+    g4, cols = wts.w_ih.shape[0], wts.w.shape[1]
+    z = dense(h, _pad_to(wts.w, 1, 32))
+    taps = z[:, g4:cols].reshape(*grid, -1)
     return z, shift_sum(taps).reshape(-1, 1) + wts.b_x
 
 
