@@ -10,7 +10,7 @@ first action; deterministic, so no std), computed on the same test split.
 Presets:
 
 - ``smoke``: 7x7, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: seconds.
-- ``cpu``: 9x9, 4k/500/500 mazes, 10 epochs, l_h 32 / l_q 64, NEWS only, K=12, F=3 (VIN,
+- ``cpu``: 9x9, 4k/500/500 mazes, 10 epochs, l_h 32 / l_q 64, NEWS only, K=10, F=3 (VIN,
   Hyper-VIN) / 7 (GPPN; not 11 on these small mazes), 3 seeds (not 7): 9 runs, about 15-20
   minutes on 2 cores (estimated; Hyper-VIN is the slow one).
 - ``paper``: the appendix's setting: 15x15, 25k/5k/5k, 30 epochs, K=20, F=3/3/11, half the
@@ -27,7 +27,7 @@ MODELS = ("hypervin", "vin", "gppn")
 SETTINGS = {  # K, F per model, widths, seeds, mechanisms
     "smoke": dict(k=3, f={"hypervin": 3, "vin": 3, "gppn": 3}, l_h=8, l_q=8, seeds=1,
                   mechanisms=("news",)),
-    "cpu": dict(k=12, f={"hypervin": 3, "vin": 3, "gppn": 7}, l_h=32, l_q=64, seeds=3,
+    "cpu": dict(k=10, f={"hypervin": 3, "vin": 3, "gppn": 7}, l_h=32, l_q=64, seeds=3,
                 mechanisms=("news",)),
     "paper": dict(k=20, f={"hypervin": 3, "vin": 3, "gppn": 11}, l_h=75, l_q=300, seeds=7,
                   mechanisms=("news", "diffdrive")),

@@ -8,7 +8,7 @@ the epochs trained) next to the paper's. The runs are shared with train_size (it
 and maze_size (its small mazes).
 
 Presets: ``smoke`` 7x7, 1 epoch, seconds. ``cpu``: 9x9, 4k/500/500 mazes, 10 epochs (not
-30), l_h 32 / l_q 64, NEWS, VIN (K=12, F=5) and GPPN (K=12, F=7): 2 runs, about 3 minutes
+30), l_h 32 / l_q 64, NEWS, VIN (K=10, F=5) and GPPN (K=10, F=7): 2 runs, about 3 minutes
 on 2 cores (estimated). ``paper``: 15x15, 25k, 30 epochs, all mechanisms at the paper's best (K, F).
 """
 

@@ -12,7 +12,7 @@ Presets:
 
 - ``smoke``: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: seconds.
 - ``cpu``: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not 30),
-  l_h 32 / l_q 64, NEWS, K in {4, 8, 12}, F 5 (VIN) / 7 (GPPN), 8 seeds (not 3): 48 runs,
+  l_h 32 / l_q 64, NEWS, K in {5, 10, 15}, F 5 (VIN) / 7 (GPPN), 8 seeds (not 3): 48 runs,
   about 20-30 minutes on 2 cores (estimated).
 - ``paper``: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q 600, K in
   {5, 10, 15, 20}, the paper's best F per K, 3 seeds.
@@ -32,14 +32,14 @@ ARGS = {
               "--seeds", "1"],
     "cpu": ["--preset", "cpu", "--size", "9", "--train-size", "4000", "--valid-size", "500",
             "--test-size", "500", "--l-h", "32", "--l-q", "64", "--epochs", "10",
-            "--ks", "4,8,12", "--fs", "vin=5,gppn=7", "--seeds", "8"],
+            "--ks", "5,10,15", "--fs", "vin=5,gppn=7", "--seeds", "8"],
     "paper": ["--preset", "paper"],
 }
 NOTES = {
     "smoke": "smoke preset: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: "
              "checks the pipeline, the numbers mean nothing.",
     "cpu": "cpu preset: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not "
-           "30), l_h 32 / l_q 64, NEWS only, K in {4, 8, 12}, F 5 (VIN) / 7 (GPPN), 8 seeds "
+           "30), l_h 32 / l_q 64, NEWS only, K in {5, 10, 15}, F 5 (VIN) / 7 (GPPN), 8 seeds "
            "(not 3); about 20-30 minutes on 2 cores (estimated from measured speeds).",
     "paper": "paper preset: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q "
              "600, K in {5, 10, 15, 20}, best F per K, 3 seeds.",

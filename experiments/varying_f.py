@@ -7,7 +7,7 @@ mechanism and F, the K with the best validation %Opt (the test split never selec
 test %Opt and %Suc (mean ± std over seeds) next to the paper's.
 
 Presets (the shared K x F sweep): ``smoke`` 7x7, K=3, F=3, seconds; ``cpu`` 9x9,
-4k mazes, 10 epochs, l_h 32 / l_q 64, NEWS, K in {4, 8, 12} x F in {3, 5, 7}, about 15-30
+4k mazes, 10 epochs, l_h 32 / l_q 64, NEWS, K in {5, 10, 15} x F in {3, 5, 7}, about 15-30
 minutes on 2 cores, estimated (nothing more once varying_k_f has run); ``paper`` the paper's 15x15,
 25k, 30 epochs, full 5 x 5 grid, all mechanisms.
 """

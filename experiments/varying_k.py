@@ -5,7 +5,8 @@
 Reads the K x F sweep of ``experiments.varying_k_f`` (trained once, shared): for every model,
 mechanism and K, the F with the best validation %Opt, its test %Opt and %Suc next to the
 paper's. Presets: those of ``experiments.varying_k_f`` (``cpu``: 9x9, 4k mazes, 10 epochs,
-l_h 32 / l_q 64, NEWS, K in {4, 8, 12} x F in {3, 5, 7}, about 15-30 minutes on 2 cores, estimated).
+l_h 32 / l_q 64, NEWS, K in {5, 10, 15} x F in {3, 5, 7}, about 20-30 minutes on 2
+cores).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ by validation %Opt. The sweep is shared with varying_f, varying_k, sensitivity a
 Presets:
 
 - ``smoke``: 7x7, 32 mazes, 1 epoch, K=3, F=3, l_h 8: seconds.
-- ``cpu``: 9x9, 4k/500/500, 10 epochs, l_h 32 / l_q 64, NEWS, K in {4, 8, 12} x F in {3, 5, 7}
+- ``cpu``: 9x9, 4k/500/500, 10 epochs, l_h 32 / l_q 64, NEWS, K in {5, 10, 15} x F in {3, 5, 7}
   (18 runs): about 15-30 minutes on 2 cores
   (estimated from measured training speeds, not timed).
 - ``paper``: 15x15, 25k/5k/5k, 30 epochs, the full 5 x 5 grid, all mechanisms (150 runs).

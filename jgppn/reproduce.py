@@ -114,14 +114,14 @@ SCALES = {
                    batch_size=16, eval_batch_size=16, mechanisms=("news",), ks=(3,), fs=(3,),
                    best={"vin": (3, 3), "gppn": (3, 3), "hypervin": (3, 3)}),
     "cpu": Scale(size=9, train_size=4000, valid_size=500, test_size=500, epochs=10, l_h=32,
-                 l_q=64, mechanisms=("news",), ks=(4, 8, 12), fs=(3, 5, 7),
-                 best={"vin": (12, 5), "gppn": (12, 7), "hypervin": (12, 3)}),
+                 l_q=64, mechanisms=("news",), ks=(5, 10, 15), fs=(3, 5, 7),
+                 best={"vin": (10, 5), "gppn": (10, 7), "hypervin": (10, 3)}),
     "paper": Scale(size=15, train_size=25000, valid_size=5000, test_size=5000, epochs=30,
                    l_h=150, l_q=600),
 }
 CPU_NOTE = ("cpu preset: 9x9 mazes (not 15x15), 4k/500/500 mazes (not 25k/5k/5k), 10 epochs "
-            "(not 30), l_h 32 / l_q 64 (not 150 / 600), NEWS only, K in {4, 8, 12} and F in "
-            "{3, 5, 7}; best setting VIN (12, 5), GPPN (12, 7), Hyper-VIN (12, 3)")
+            "(not 30), l_h 32 / l_q 64 (not 150 / 600), NEWS only, K in {5, 10, 15} and F in "
+            "{3, 5, 7}; best setting VIN (10, 5), GPPN (10, 7), Hyper-VIN (10, 3)")
 
 
 def scale_of(preset: str) -> Scale:
