@@ -14,10 +14,10 @@ import pytest
 from experiments import seed_sensitivity as seed_cli
 from experiments import sweep as sweep_cli
 from jgppn import sweep as sweep_lib
-from jgppn.data import build_dataset, save_dataset
+from jgppn.data import save_dataset
 from jgppn.sweep import SweepError, run_sweep, summarize, sweep_train
 from jgppn.sweep_spec import SweepSpec, SweepSpecError
-from jgppn.training import HParams, make_train, prepare_data
+from jgppn.training import HParams, make_train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "sweep_two_process_worker.py")
@@ -27,16 +27,6 @@ SPEC = dict(models=["vin"], sizes=[7], ks=[4], fs=[3], l_hs=[8], l_qs=[8], seeds
             train_size=64, valid_size=24, test_size=24)
 NUMERIC = ("best_val_loss", "best_val_opt", "best_val_suc", "test_loss", "test_opt",
            "test_suc", "final_train_opt", "final_val_opt")
-
-
-@pytest.fixture(scope="module")
-def dataset():
-    return build_dataset(0, "news", 7, 64, 24, 24, batch_size=128, progress=False)
-
-
-@pytest.fixture(scope="module")
-def data(dataset):
-    return prepare_data(dataset)
 
 
 @pytest.fixture(scope="module")

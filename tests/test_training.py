@@ -10,7 +10,7 @@ import pytest
 from experiments import evaluate as evaluate_cli
 from experiments import train as train_cli
 from jgppn.checkpoint import CheckpointError
-from jgppn.data import build_dataset, save_dataset
+from jgppn.data import save_dataset
 from jgppn.models import PlannerConfig
 from jgppn.run import RunError, fit
 from jgppn.training import (
@@ -19,21 +19,10 @@ from jgppn.training import (
     cross_entropy,
     epochs_to_reach,
     make_train,
-    prepare_data,
 )
 
 TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
 CONFIG = TrainConfig(planner=TINY, epochs=3, batch_size=16, eval_batch_size=32)
-
-
-@pytest.fixture(scope="module")
-def dataset():
-    return build_dataset(0, "news", 7, 64, 24, 24, batch_size=128, progress=False)
-
-
-@pytest.fixture(scope="module")
-def data(dataset):
-    return prepare_data(dataset)
 
 
 @pytest.fixture(scope="module")
