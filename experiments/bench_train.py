@@ -16,6 +16,7 @@ share the cores).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -30,17 +31,22 @@ from jgppn.training import (
     jit_evaluate,
     jit_init_state,
     jit_run_epoch,
+    micro_batch_size,
     prepare_data,
 )
 
 CORES = len(os.sched_getaffinity(0))
 
+GPPN, VIN = PlannerConfig(model="gppn", k=20, f=9), PlannerConfig(model="vin", k=20, f=5)
+# name -> (planner, micro_batch); micro_batch 0 is automatic, a large one the whole batch
 VARIANTS = {
-    "gppn": PlannerConfig(model="gppn", k=20, f=9),
-    "gppn-bf16": PlannerConfig(model="gppn", k=20, f=9, dtype="bfloat16"),
-    "vin": PlannerConfig(model="vin", k=20, f=5),
-    "vin-bf16": PlannerConfig(model="vin", k=20, f=5, dtype="bfloat16"),
-    "hypervin": PlannerConfig(model="hypervin", k=20, f=3),
+    "gppn": (GPPN, 0),
+    "gppn-whole-batch": (GPPN, 1 << 30),
+    "gppn-bf16": (dataclasses.replace(GPPN, dtype="bfloat16"), 0),
+    "vin": (VIN, 0),
+    "vin-whole-batch": (VIN, 1 << 30),
+    "vin-bf16": (dataclasses.replace(VIN, dtype="bfloat16"), 0),
+    "hypervin": (PlannerConfig(model="hypervin", k=20, f=3), 0),
 }
 
 
@@ -55,8 +61,8 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     return best_wall, best_cpu
 
 
-def bench(planner: PlannerConfig, data, batches: int, batch_size: int, repeats: int) -> dict:
-    config = TrainConfig(planner=planner, batch_size=batch_size, eval_batch_size=batch_size)
+def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
+    batch_size = config.batch_size
     hparams = check_hparams(HParams())
     state = jit_init_state(config, jax.random.key(0), hparams, data.train)
 
@@ -91,6 +97,8 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--eval-mazes", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--micro-batch", type=int, default=None,
+                        help="override every variant's micro-batch (0: automatic)")
     args = parser.parse_args(argv)
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     unknown = [m for m in names if m not in VARIANTS]
@@ -99,6 +107,8 @@ def main(argv=None) -> int:
                      f"{', '.join(VARIANTS)}")
     if min(args.batches, args.batch_size, args.eval_mazes, args.repeats) < 1:
         parser.error("--batches, --batch-size, --eval-mazes and --repeats must be >= 1")
+    if args.micro_batch is not None and args.micro_batch < 0:
+        parser.error(f"--micro-batch must be >= 0, got {args.micro_batch}")
 
     dataset = build_dataset(0, "news", 15, args.batches * args.batch_size, args.batch_size,
                             args.eval_mazes, progress=False)
@@ -111,9 +121,12 @@ def main(argv=None) -> int:
             "compile eval s"]
     print("| " + " | ".join(head) + " |\n|---|" + "---:|" * (len(head) - 1), flush=True)
     for name in names:
-        p = VARIANTS[name]
-        r = bench(p, data, args.batches, args.batch_size, args.repeats)
-        label = f"{name} K={p.k} F={p.f}"
+        p, micro = VARIANTS[name]
+        micro = micro if args.micro_batch is None else args.micro_batch
+        config = TrainConfig(planner=p, batch_size=args.batch_size,
+                             eval_batch_size=args.batch_size, micro_batch=micro)
+        r = bench(config, data, args.batches, args.repeats)
+        label = f"{name} K={p.k} F={p.f} micro {micro_batch_size(config, args.batch_size, 15)}"
         print(f"| {label} | {r['train']:.1f} | {r['train_cpu']:.1f} | {r['eval']:.1f} | "
               f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} |",
               flush=True)

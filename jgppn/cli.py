@@ -34,6 +34,8 @@ def add_training_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--mask-walls", action="store_true",
                        help="average the loss over free states only")
     group.add_argument("--eval-batch-size", type=int, default=t.eval_batch_size)
+    group.add_argument("--micro-batch", type=int, default=t.micro_batch,
+                       help="mazes per forward/backward pass (speed only; 0 automatic)")
 
 
 def add_data_flags(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +55,7 @@ def configs_from_args(args) -> tuple[TrainConfig, HParams]:
                             dtype=args.dtype, unroll=args.unroll)
     config = TrainConfig(planner=planner, epochs=args.epochs, batch_size=args.batch_size,
                          optimizer=args.optimizer, mask_walls=args.mask_walls,
-                         eval_batch_size=args.eval_batch_size)
+                         eval_batch_size=args.eval_batch_size, micro_batch=args.micro_batch)
     hparams = HParams(args.lr, args.max_grad_norm, args.rmsprop_decay, args.rmsprop_eps)
     return config, hparams
 

@@ -38,7 +38,12 @@ THRESHOLDS = (0.5, 0.75, 0.9, 0.95)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Static settings of a training run (shapes, loop lengths, choices)."""
+    """Static settings of a training run (shapes, loop lengths, choices).
+
+    ``micro_batch`` (speed only, see :func:`micro_batch_size`): mazes per forward/backward
+    pass; a batch is processed as micro-batches in turn and their gradients summed, the same
+    maths as one pass (the loss keeps its whole-batch normalisation). 0: automatic.
+    """
 
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     epochs: int = 30
@@ -46,12 +51,14 @@ class TrainConfig:
     optimizer: str = "rmsprop"
     mask_walls: bool = False
     eval_batch_size: int = 128
+    micro_batch: int = 0
 
     def __post_init__(self):
-        for name in ("epochs", "batch_size", "eval_batch_size"):
+        for name in ("epochs", "batch_size", "eval_batch_size", "micro_batch"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            low = 0 if name == "micro_batch" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; expected one of "
                              f"{OPTIMIZERS}")
@@ -146,6 +153,43 @@ class EpochMetrics(NamedTuple):
     diverged: jax.Array
 
 
+# Floats (rows x cell width) of one micro-batch when ``micro_batch`` is automatic on CPU: about
+# 6 MB, so a step's per-cell buffers stay in this machine's 32 MB L3 cache. Measured gradient
+# throughput, 15x15 NEWS, batch 32, 2 cores, whole batch -> micro-batches of 8 mazes: GPPN K=20
+# F=9 28-34 -> 41-43 mazes/s, VIN K=20 F=5 236 -> 345; Hyper-VIN K=20 F=3 16 -> 30 (of 2).
+# Never below 2 mazes: Hyper-VIN's training loop ran 10x slower on micro-batches of 1 maze.
+CPU_MICRO_BATCH_FLOATS = 1_500_000
+MIN_AUTO_MICRO_BATCH = 2
+
+
+def micro_batch_size(config: TrainConfig, batch: int, maze_size: int) -> int:
+    """Mazes per forward/backward pass for batches of ``batch`` mazes: a divisor of ``batch``.
+
+    ``config.micro_batch`` > 0 asks for that many (the largest divisor not above it); 0 is
+    automatic: on CPU the largest divisor whose micro-batch holds at most
+    :data:`CPU_MICRO_BATCH_FLOATS` floats of :attr:`PlannerConfig.cell_width` per cell (but
+    at least :data:`MIN_AUTO_MICRO_BATCH` mazes where the batch allows), on accelerators the
+    whole batch.
+    """
+    size = config.micro_batch
+    if size == 0:
+        if jax.default_backend() != "cpu":
+            return batch
+        size = max(MIN_AUTO_MICRO_BATCH,
+                   CPU_MICRO_BATCH_FLOATS // (maze_size ** 2 * config.planner.cell_width))
+    return max(d for d in range(1, min(size, batch) + 1) if batch % d == 0)
+
+
+def _split_micro_batches(batch, size: int):
+    """A pytree of [B, ...] arrays -> [B/size, size, ...]: micro-batches for a scan or map."""
+    return jax.tree.map(lambda a: a.reshape(-1, size, *a.shape[1:]), batch)
+
+
+def _merge_micro_batches(x):
+    """[n, size, ...] per-micro-batch outputs -> [n·size, ...]."""
+    return x.reshape(-1, *x.shape[2:])
+
+
 def make_optimizer(config: TrainConfig, hparams: HParams) -> optax.GradientTransformation:
     """Global-norm clipping, then the configured optimizer at the (traced) learning rate."""
     if config.optimizer == "rmsprop":
@@ -160,12 +204,24 @@ def make_optimizer(config: TrainConfig, hparams: HParams) -> optax.GradientTrans
 
 def cross_entropy(logits, actions, mazes, mask_walls: bool):
     """Mean cross-entropy of logits [B, A, O, S, S] against action labels [B, O, S, S]."""
+    return (_cross_entropy_sum(logits, actions, mazes, mask_walls)
+            / _loss_count(mazes, logits.shape[2], mask_walls))
+
+
+def _cross_entropy_sum(logits, actions, mazes, mask_walls: bool):
+    """Summed cross-entropy over the states the loss averages (all, or free ones)."""
     log_probs = jax.nn.log_softmax(logits, axis=1)
     picked = jnp.take_along_axis(log_probs, actions[:, None].astype(jnp.int32), axis=1)[:, 0]
+    if mask_walls:
+        picked = picked * (mazes > 0)[:, None]
+    return -picked.sum()
+
+
+def _loss_count(mazes, num_orientations: int, mask_walls: bool):
+    """Number of states the loss averages over (≥ 1), from the mazes [B, S, S] alone."""
     if not mask_walls:
-        return -picked.mean()
-    free = jnp.broadcast_to((mazes > 0)[:, None], picked.shape)
-    return -(picked * free).sum() / jnp.maximum(free.sum(), 1)
+        return jnp.float32(mazes.size * num_orientations)
+    return jnp.maximum((mazes > 0).sum() * num_orientations, 1).astype(jnp.float32)
 
 
 def _take(split: SplitArrays, index) -> SplitArrays:
@@ -203,10 +259,19 @@ def evaluate_params(config: TrainConfig, params, split: SplitArrays):
     index = jnp.arange(num_batches * size) % n
     weight = (jnp.arange(num_batches * size) < n).astype(jnp.float32).reshape(num_batches, size)
 
+    micro = micro_batch_size(config, size, split.mazes.shape[1])
+
+    def forward(batch):
+        return model.apply({"params": params}, batch.mazes, batch.goal_maps)
+
     def one(args):
         idx, w = args
         batch = _take(split, idx)
-        logits = model.apply({"params": params}, batch.mazes, batch.goal_maps)
+        if micro == size:
+            logits = forward(batch)
+        else:
+            logits = _merge_micro_batches(jax.lax.map(forward,
+                                                      _split_micro_batches(batch, micro)))
         per_maze_loss = jax.vmap(lambda lg, a, m: cross_entropy(
             lg[None], a[None], m[None], config.mask_walls))(logits, batch.actions, batch.mazes)
         m = _batch_metrics(get_mechanism(mech), batch, logits)
@@ -229,14 +294,33 @@ def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
     num_batches = n // config.batch_size
     order = jax.random.permutation(shuffle_key, n)[: num_batches * config.batch_size]
 
-    def loss_fn(params, batch):
+    micro = micro_batch_size(config, config.batch_size, data.train.mazes.shape[1])
+
+    def loss_fn(params, batch, count):
+        """Loss of ``batch``'s share of a whole batch's ``count`` averaged states."""
         logits = model.apply({"params": params}, batch.mazes, batch.goal_maps)
-        return cross_entropy(logits, batch.actions, batch.mazes, config.mask_walls), logits
+        return _cross_entropy_sum(logits, batch.actions, batch.mazes,
+                                  config.mask_walls) / count, logits
+
+    def loss_and_grads(params, batch):
+        count = _loss_count(batch.mazes, config.planner.num_orientations, config.mask_walls)
+        grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+        if micro == config.batch_size:
+            return grad_fn(params, batch, count)
+
+        def accumulate(total, part):
+            (loss, logits), grads = grad_fn(params, part, count)
+            return jax.tree.map(jnp.add, total, (loss, grads)), logits
+
+        zero = (jnp.float32(0), jax.tree.map(jnp.zeros_like, params))
+        (loss, grads), logits = jax.lax.scan(accumulate, zero,
+                                             _split_micro_batches(batch, micro))
+        return (loss, _merge_micro_batches(logits)), grads
 
     def step(carry, index):
         params, opt_state = carry
         batch = _take(data.train, index)
-        (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch)
+        (loss, logits), grads = loss_and_grads(params, batch)
         updates, opt_state = tx.update(grads, opt_state, params)
         m = _batch_metrics(mech, batch, jax.lax.stop_gradient(logits))
         return (optax.apply_updates(params, updates), opt_state), jnp.stack(

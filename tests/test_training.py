@@ -16,9 +16,14 @@ from jgppn.run import RunError, fit
 from jgppn.training import (
     HParams,
     TrainConfig,
+    check_hparams,
     cross_entropy,
     epochs_to_reach,
+    jit_evaluate,
+    jit_init_state,
+    jit_run_epoch,
     make_train,
+    micro_batch_size,
 )
 
 TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
@@ -79,6 +84,40 @@ def test_cross_entropy_against_numpy():
     free = np.broadcast_to(mazes[:, None] > 0, picked.shape)
     assert float(cross_entropy(logits, actions, mazes, True)) == pytest.approx(
         -picked[free].mean(), rel=1e-5)
+
+
+@pytest.mark.parametrize("mask_walls", [False, True])
+def test_micro_batches_give_the_same_epoch(data, mask_walls):
+    """Micro-batches of 4 mazes (gradients summed, whole-batch normalisation) against batches
+    of 16 in one pass: same losses, metrics and parameters after an epoch, same evaluation."""
+    hparams = check_hparams(HParams(learning_rate=3e-3))
+    results = []
+    for micro in (16, 4):
+        config = TrainConfig(planner=PlannerConfig(model="gppn", k=3, f=3, l_h=8), epochs=1,
+                             batch_size=16, eval_batch_size=8, mask_walls=mask_walls,
+                             micro_batch=micro)
+        state = jit_init_state(config, jax.random.key(0), hparams, data.train)
+        state, metrics = jit_run_epoch(config, state, hparams, data)
+        results.append((state.params, metrics, jit_evaluate(config, state.params, data.test)))
+    (p_whole, m_whole, e_whole), (p_micro, m_micro, e_micro) = results
+    for a, b in [(m_whole, m_micro), (e_whole, e_micro), (p_whole, p_micro)]:
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=2e-4, atol=1e-5), a, b)
+    assert float(m_whole.train_loss) > 0
+
+
+def test_micro_batch_size_is_a_divisor():
+    vin = PlannerConfig(model="vin", l_q=600)  # 600 floats per cell
+    assert micro_batch_size(TrainConfig(planner=vin, micro_batch=8), 32, 15) == 8
+    assert micro_batch_size(TrainConfig(planner=vin, micro_batch=12), 32, 15) == 8
+    assert micro_batch_size(TrainConfig(planner=vin, micro_batch=8), 30, 15) == 6
+    assert micro_batch_size(TrainConfig(planner=vin, micro_batch=4), 7, 15) == 1
+    assert micro_batch_size(TrainConfig(planner=vin, micro_batch=64), 32, 15) == 32
+    if jax.default_backend() == "cpu":  # automatic: cache-sized on CPU, at least 2 mazes
+        assert micro_batch_size(TrainConfig(planner=vin), 32, 15) == 8  # 1.5M / (225 x 600)
+        assert micro_batch_size(TrainConfig(planner=vin), 32, 9) == 16  # 1.5M / (81 x 600)
+        assert micro_batch_size(TrainConfig(planner=vin), 32, 64) == 2
+    with pytest.raises(ValueError, match="micro_batch"):
+        TrainConfig(micro_batch=-1)
 
 
 def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tmp_path):

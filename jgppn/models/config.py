@@ -58,6 +58,19 @@ class PlannerConfig:
             raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {DTYPES}")
 
     @property
+    def cell_width(self) -> int:
+        """Floats per grid cell of the planner's widest per-step activation (a memory-footprint
+        estimate: GPPN's fused [gates | taps] projection or the ConvLSTM's F·F·l_h patches, VIN's
+        q-map, Hyper-VIN's per-cell kernel)."""
+        o = self.num_orientations
+        if self.model == "gppn":
+            return (4 * self.l_h + self.f ** 2 if self.gppn_gate == "single"
+                    else self.f ** 2 * self.l_h)
+        if self.model == "vin":
+            return max(self.l_h, self.l_q * o)
+        return self.f ** 2 * 2 * o * self.l_q * o
+
+    @property
     def num_actions(self) -> int:
         """A, the mechanism's number of actions."""
         return get_mechanism(self.mechanism).num_actions
