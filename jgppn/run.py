@@ -65,11 +65,14 @@ def _float_row(metrics) -> dict:
             for name, v in metrics._asdict().items()}
 
 
-def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: bool) -> None:
+def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: bool,
+                 normalise: dict | None = None) -> None:
     """Claim ``run_dir`` for the run described by ``record`` (written to ``config.json``).
 
     A directory that already holds a run is refused unless ``resume``, and then only if its
     ``compare`` entries equal ``record``'s, so nothing written before is overwritten.
+    ``normalise[name]`` (optional) maps the stored entry before comparing, e.g. to fill in the
+    defaults of fields added since the run was started.
     """
     config_path = os.path.join(run_dir, "config.json")
     if not os.path.exists(config_path):
@@ -79,6 +82,9 @@ def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: b
         raise RunError(f"{run_dir} already holds a run; pass resume (--resume) to continue "
                        "it, or choose another output directory")
     before = read_json(config_path)
+    for name, fn in (normalise or {}).items():
+        if name in before:
+            before[name] = fn(before[name])
     for name in compare:
         if before.get(name) != record[name]:
             raise RunError(f"{run_dir} was started with {name}={before.get(name)!r}, "
@@ -118,7 +124,8 @@ def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.Path
               "seed": int(seed), "data": data_path, "mechanism": dataset.mechanism,
               "size": dataset.size}
     history_path = os.path.join(run_dir, "history.jsonl")
-    open_run_dir(run_dir, record, ("config", "hparams", "seed", "mechanism", "size"), resume)
+    open_run_dir(run_dir, record, ("config", "hparams", "seed", "mechanism", "size"), resume,
+                 normalise={"config": lambda raw: config_to_dict(config_from_dict(raw))})
 
     data = prepare_data(dataset)
     state = jit_init_state(config, jax.random.key(seed), hp, data.train)
