@@ -13,8 +13,8 @@ Presets:
 
 - ``smoke``: train 7x7 (K=3), test 9x9 (8 mazes): seconds.
 - ``cpu``: train 9x9 (4k mazes, 10 epochs, l_h 32 / l_q 64, VIN (10, 5), GPPN (10, 7),
-  NEWS), test 17x17 and 33x33 (200 mazes each, K 23 and 44 when scaled): the 2 shared runs
-  plus 2-3 minutes of evaluation on 2 cores (estimated).
+  NEWS), test 17x17 and 33x33 (200 mazes each, K 19 and 37 when scaled): the 2 shared runs
+  plus evaluation, 109 s on 2 cores with those runs cached (measured).
 - ``paper``: train 15x15 (25k, 30 epochs, the paper's best (K, F)), test 27x27 and 49x49
   (1000 mazes each).
 """
