@@ -11,8 +11,8 @@ Presets:
 
 - ``smoke``: 7x7, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: seconds.
 - ``cpu``: 9x9, 4k/500/500 mazes, 10 epochs, l_h 32 / l_q 64, NEWS only, K=10, F=3 (VIN,
-  Hyper-VIN) / 7 (GPPN; not 11 on these small mazes), 3 seeds (not 7): 9 runs, about 15-20
-  minutes on 2 cores (estimated; Hyper-VIN is the slow one).
+  Hyper-VIN) / 7 (GPPN; not 11 on these small mazes), 3 seeds (not 7): 9 runs, 17
+  minutes of wall time on 2 cores shared with benchmarks (measured; Hyper-VIN is the slow one).
 - ``paper``: the appendix's setting: 15x15, 25k/5k/5k, 30 epochs, K=20, F=3/3/11, half the
   hidden sizes (l_h 75, l_q 300), 7 seeds, NEWS and Diff. Drive.
 """

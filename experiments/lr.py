@@ -8,8 +8,9 @@ program (``smoke`` runs them one by one to reuse the compiled single-run program
 ``--``: every run diverged.
 
 Presets: ``smoke`` 7x7, 1 epoch, seconds. ``cpu``: 9x9, 4k/500/500 mazes, 10 epochs, l_h 32
-/ l_q 64, NEWS, VIN (10, 5) and GPPN (10, 7), 4 learning rates: 8 runs, about 5-10 minutes
-on 2 cores (estimated). ``paper``: 15x15, 25k, 30 epochs, all mechanisms, the table's (K, F).
+/ l_q 64, NEWS, VIN (10, 5) and GPPN (10, 7), 4 learning rates: 8 runs, 26 minutes of
+wall time on 2 cores shared with benchmarks (measured). ``paper``: 15x15, 25k, 30 epochs,
+all mechanisms, the table's (K, F).
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ Presets:
 
 - ``smoke``: 7x7 for both (K=3, 1 epoch), so no new program is compiled: seconds.
 - ``cpu``: 9x9 (K=10, 10 epochs, 4k mazes) and 17x17 (odd, unlike the paper's 28: K in
-  {8, 16, 32}, 15 epochs, 2k/250/250 mazes), l_h 32 / l_q 64, NEWS: 8 runs, about 15
-  minutes on 2 cores (estimated).
+  {8, 16, 32}, 15 epochs, 2k/250/250 mazes), l_h 32 / l_q 64, NEWS: 8 runs, 24
+  minutes of wall time on 2 cores shared with two other runs (measured).
 - ``paper``: 15x15 (30 epochs) and 28x28 (25k/5k/5k, 100 epochs, K in {14, 28, 56}), all
   mechanisms.
 """

@@ -11,7 +11,8 @@ Presets:
 - ``smoke``: 7x7, N = 32 only (so no new program is compiled), 1 epoch: seconds.
 - ``cpu``: 9x9, N in {1k, 4k, 10k} with 200/500/1000 validation and test mazes (not
   10k/25k/100k), 10 epochs, l_h 32 / l_q 64, NEWS, VIN (10, 5) and GPPN (10, 7): 6 runs,
-  about 10 minutes on 2 cores (estimated).
+  about 12 minutes of wall time on 2 cores shared with two other runs (measured; 4 of the 6
+  runs trained, 2 cached).
 - ``paper``: 15x15, 10k/2k/2k, 25k/5k/5k and 100k/10k/10k, 30 epochs, all mechanisms.
 """
 

@@ -13,7 +13,8 @@ Presets:
 - ``smoke``: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: seconds.
 - ``cpu``: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not 30),
   l_h 32 / l_q 64, NEWS, K in {5, 10, 15}, F 5 (VIN) / 7 (GPPN), 8 seeds (not 3): 48 runs,
-  about 20-30 minutes on 2 cores (estimated).
+  52 minutes of wall time on 2 cores shared with two other runs, a 10-minute pause included
+  (measured; XLA warned of one compile taking 2.6 minutes under that load).
 - ``paper``: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q 600, K in
   {5, 10, 15, 20}, the paper's best F per K, 3 seeds.
 """
@@ -40,7 +41,7 @@ NOTES = {
              "checks the pipeline, the numbers mean nothing.",
     "cpu": "cpu preset: 9x9 (not 15x15), 4k/500/500 mazes (not 100k/10k/10k), 10 epochs (not "
            "30), l_h 32 / l_q 64, NEWS only, K in {5, 10, 15}, F 5 (VIN) / 7 (GPPN), 8 seeds "
-           "(not 3); about 20-30 minutes on 2 cores (estimated from measured speeds).",
+           "(not 3); 52 minutes of wall time measured on 2 cores shared with two other runs.",
     "paper": "paper preset: Table 5's setting: 15x15, 100k/10k/10k, 30 epochs, l_h 150 / l_q "
              "600, K in {5, 10, 15, 20}, best F per K, 3 seeds.",
 }
