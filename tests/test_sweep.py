@@ -1,5 +1,6 @@
 """Sweeps: spec validation, vmapped == standalone, per-run divergence, resume, devices."""
 
+import dataclasses
 import json
 import os
 import socket
@@ -143,6 +144,17 @@ def test_sweep_train_vmapped_equals_standalone(config, data, standalone):
                               f"run {i}")
         assert int(np.asarray(state.best_epoch)[i]) == want["best_epoch"]
     assert bool(np.asarray(state.diverged)[3]) and not np.asarray(state.diverged)[:3].any()
+
+
+def test_vmapped_micro_batches_equal_standalone_whole_batches(config, data, standalone):
+    """Micro-batches (a scan inside the vmapped runs) change nothing but float rounding."""
+    micro = dataclasses.replace(config, micro_batch=config.batch_size // 4)
+    _, history = sweep_train(micro, data, [0, 1], HParams(learning_rate=3e-3), chunk="all")
+    for i, seed in enumerate((0, 1)):
+        for name in ("train_loss", "val_opt", "test_opt"):
+            np.testing.assert_allclose(np.asarray(history[name])[i],
+                                       standalone[(seed, 3e-3)][name], rtol=2e-4, atol=1e-5,
+                                       err_msg=f"seed {seed}: {name}")
 
 
 def test_driver_equals_standalone_and_divergence_stays_per_run(swept, standalone):
