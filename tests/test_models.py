@@ -12,6 +12,7 @@ import pytest
 
 from jgppn.mechanisms import get_mechanism
 from jgppn.models import GPPN, VIN, HyperVIN, PlannerConfig, count_params, make_planner
+from jgppn.models.common import conv2d_lax, conv2d_pair
 
 MECHANISMS = ("news", "moore", "diffdrive")
 MODELS = ("vin", "gppn", "hypervin")
@@ -273,11 +274,13 @@ def np_hypervin(p, mazes, goals, k, a, o, f, l_q):
     return np_logits(q @ p["policy"]["kernel"][0, 0], a, o)
 
 
-@pytest.mark.parametrize("mechanism", ["news", "diffdrive"])
-def test_gppn_matches_numpy(mechanism):
+# l_h 24 / 48 exceed the stem's patch width 9·(O+1)+1, so conv2d_pair takes its composed path.
+@pytest.mark.parametrize("mechanism,l_h", [("news", 5), ("news", 24), ("diffdrive", 5),
+                                           ("diffdrive", 48)])
+def test_gppn_matches_numpy(mechanism, l_h):
     mech = get_mechanism(mechanism)
     mazes, goals = inputs(mechanism, size=6)
-    planner = make_planner(PlannerConfig(model="gppn", mechanism=mechanism, k=4, f=3, l_h=5))
+    planner = make_planner(PlannerConfig(model="gppn", mechanism=mechanism, k=4, f=3, l_h=l_h))
     params = init(planner, mazes, goals)
     want, want_h = np_gppn(params, mazes, goals, 4, mech.num_actions, mech.num_orientations)
     np.testing.assert_allclose(run(planner, params, mazes, goals), want, rtol=1e-4, atol=1e-4)
@@ -286,13 +289,14 @@ def test_gppn_matches_numpy(mechanism):
     np.testing.assert_allclose(inter["h"], want_h, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("mechanism,impl", [("news", "custom"), ("diffdrive", "custom"),
-                                            ("diffdrive", "conv")])
-def test_vin_matches_numpy(mechanism, impl):
+@pytest.mark.parametrize("mechanism,impl,l_h", [("news", "custom", 5), ("news", "custom", 24),
+                                                ("diffdrive", "custom", 5),
+                                                ("diffdrive", "conv", 5)])
+def test_vin_matches_numpy(mechanism, impl, l_h):
     mech = get_mechanism(mechanism)
     a, o = mech.num_actions, mech.num_orientations
     mazes, goals = inputs(mechanism, size=6)
-    planner = VIN(a, o, k=4, f=3, l_h=5, l_q=3, impl=impl)
+    planner = VIN(a, o, k=4, f=3, l_h=l_h, l_q=3, impl=impl)
     params = init(planner, mazes, goals)
     want, want_v = np_vin(params, mazes, goals, 4, a, o)
     np.testing.assert_allclose(run(planner, params, mazes, goals), want,
@@ -315,6 +319,36 @@ def test_hypervin_matches_numpy():
 
 
 # ---------------------------------------------------------------- gradients of the fast paths
+
+
+@pytest.mark.parametrize("f1,f2,ci,c", [(3, 3, 2, 30), (3, 1, 5, 60), (1, 3, 2, 8),
+                                        (3, 3, 2, 12), (5, 3, 1, 4)])
+def test_conv2d_pair_matches_two_convs(f1, f2, ci, c):
+    """Both paths (composed when 9·ci+1 < c, else two convs) against two numpy convs, and
+    their gradients against autodiff through two lax convolutions; x is non-zero on the
+    border, where the composition must still leave the middle map zero off the grid."""
+    keys = jax.random.split(jax.random.key(f1 * 100 + c), 4)
+    x = jax.random.normal(keys[0], (2, 6, 7, ci))
+    k1 = jax.random.normal(keys[1], (f1, f1, ci, c))
+    b1 = jax.random.normal(keys[2], (c,))
+    k2 = jax.random.normal(keys[3], (f2, f2, c, 3)) / c
+    want = np_conv(np_conv(x, k1, b1), k2)
+    got = conv2d_pair(x, k1, b1, k2, jnp.float32)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+    weights = jnp.cos(jnp.arange(want.size, dtype=jnp.float32)).reshape(want.shape)
+
+    def loss(conv_pair, k1, b1, k2):
+        return jnp.sum(conv_pair(k1, b1, k2) * weights)
+
+    def by_lax(k1, b1, k2):
+        return conv2d_lax(conv2d_lax(x, k1) + b1, k2)
+
+    fast = jax.grad(functools.partial(loss, lambda *w: conv2d_pair(x, *w, jnp.float32)),
+                    argnums=(0, 1, 2))(k1, b1, k2)
+    slow = jax.grad(functools.partial(loss, by_lax), argnums=(0, 1, 2))(k1, b1, k2)
+    for g_fast, g_slow in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(g_fast, g_slow, rtol=1e-4, atol=1e-3)
 
 
 def linear_loss_grads(planner, params, mazes, goals):

@@ -63,6 +63,30 @@ def conv2d_lax(x: Array, kernel: Array) -> Array:
         dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=jnp.float32)
 
 
+def conv2d_pair(x: Array, k1: Array, b1: Array, k2: Array, dtype) -> Array:
+    """``conv2d(conv2d(x, k1) + b1, k2)`` with no nonlinearity between: [B,S,S,Ci] -> [B,S,S,Co].
+
+    k1 [F1,F1,Ci,C], b1 [C], k2 [F2,F2,C,Co]; computed in ``dtype``, returned float32. When the
+    first conv's patches (plus a ones channel for b1) are narrower than C, the pair runs as
+    one conv of those patches: the middle map is zero off the grid, and so is every patch
+    feature, so ``conv2d(phi, k1' ∘ k2)`` with ``phi = [patches(x), 1]`` is the same sum,
+    borders included. GPPN's stem (3x3 2->150, then 3x3 150->300) becomes a [N,171]x[171,300]
+    dot instead of a [N,1350]x[1350,300] one, and its backward pass needs no gradient of the
+    150-channel map.
+    """
+    f1, _, ci, c = k1.shape
+    width = f1 * f1 * ci + 1
+    if width >= c:
+        y = conv2d(x.astype(dtype), k1.astype(dtype)) + b1
+        return conv2d(y.astype(dtype), k2.astype(dtype))
+    x = x.astype(dtype)
+    phi = jnp.concatenate([extract_patches(x, f1) if f1 > 1 else x,
+                           jnp.ones(x.shape[:3] + (1,), dtype)], axis=-1)
+    w1 = jnp.concatenate([k1.reshape(width - 1, c), b1[None]], axis=0)  # [width, C]
+    composed = jnp.einsum("jc,uvco->uvjo", w1, k2)  # float32: [F2,F2,width,Co]
+    return conv2d(phi, composed.astype(dtype))
+
+
 def dense(x: Array, kernel: Array) -> Array:
     """Channel matmul (a 1×1 conv): [..., Ci] @ [Ci, Co] -> [..., Co], float32 accumulation."""
     return jnp.dot(x, kernel, preferred_element_type=jnp.float32)

@@ -23,7 +23,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jgppn.models.common import Conv, extract_patches, planner_inputs, to_logits
+from jgppn.models.common import Conv, conv2d_pair, extract_patches, planner_inputs, to_logits
 from jgppn.models.vin import channel_max
 
 
@@ -54,8 +54,9 @@ class HyperVIN(nn.Module):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq, taps = self.l_q * o, f * f * o
         x = planner_inputs(mazes, goal_maps, o, dt)
-        h = Conv(self.l_h, 3, o + 1, dtype=dt, name="h")(x)
-        r = Conv(o, 1, self.l_h, use_bias=False, dtype=dt, name="r")(h)
+        k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
+        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
+        r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
 
         hyper = nn.relu(Conv(self.l_h, 3, o + 1, dtype=dt, name="hyper_hidden")(x))
         w = Conv(2 * taps * cq, 1, self.l_h, dtype=dt, name="hyper_out")(hyper)

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jgppn.models.common import (
     Conv,
     conv2d,
+    conv2d_pair,
     dense,
     extract_patches,
     fold_patches,
@@ -151,8 +152,9 @@ class VIN(nn.Module):
         o, f, cq, dt = self.num_orientations, self.f, self.l_q * self.num_orientations, self.dtype
         x = planner_inputs(mazes, goal_maps, o, dt)
         grid = x.shape[:3]
-        h = Conv(self.l_h, 3, o + 1, dtype=dt, name="h")(x)
-        r = Conv(o, 1, self.l_h, use_bias=False, dtype=dt, name="r")(h)
+        k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
+        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
+        r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
         wq = self.param("q", torch_init(o * f * f), (f, f, o, cq)).astype(dt)
         w = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq)).astype(dt)
 
