@@ -101,26 +101,42 @@ def _project(h, wts: GateWeights, grid):
     return z, shift_sum(taps).reshape(-1, 1) + wts.b_x
 
 
-# Per-gate constants along the gate axis of [N, 4, l_h]: act = s·tanh(s·a) + b is
-# σ(a) = ½·tanh(a/2) + ½ for i, f, o and tanh(a) for g, so one expression (one fused loop, one
-# tanh per element) covers all four gates instead of four results and a concatenation. XLA:CPU
-# runs tanh faster than the logistic's exp and divide: 0.28 against 0.39 ms on [1800, 600].
+# Per-gate constants: act = s·tanh(s·a) + b is σ(a) = ½·tanh(a/2) + ½ for i, f, o and tanh(a)
+# for g, one tanh per element (XLA:CPU runs tanh faster than the logistic's exp and divide:
+# 0.28 against 0.39 ms on [1800, 600]).
 _GATE_SCALE = np.array([0.5, 0.5, 1.0, 0.5], np.float32)[:, None]
 _GATE_SHIFT = np.array([0.5, 0.5, 0.0, 0.5], np.float32)[:, None]
 
 
 def _activations(z, x, wts: GateWeights):
-    """Gate activations (σ(i), σ(f), tanh(g), σ(o)) [N,4,l_h] from the projection of h."""
+    """Gate activations (σ(i), σ(f), tanh(g), σ(o)) [N,4,l_h] from the projection of h.
+
+    One expression over [N, 4, l_h] (one fused loop) for the backward pass, whose adjoint
+    uses each activation more than once.
+    """
     n, g4 = z.shape[0], wts.w_ih.shape[0]
     a = z[:, :g4] + x * wts.w_ih + wts.bias
     return _GATE_SCALE * jnp.tanh(_GATE_SCALE * a.reshape(n, 4, -1)) + _GATE_SHIFT
 
 
+def _gates(z, x, wts: GateWeights):
+    """:func:`_activations` as four [N,l_h] arrays, each from its own columns of z.
+
+    For the forward pass: the cell then fuses with them instead of reading back a stored
+    [N, 4, l_h] (a same-process A/B measured the forward 10% faster, the gradient 3%).
+    """
+    lh = wts.w_ih.shape[0] // 4
+    a = [z[:, k * lh:(k + 1) * lh] + x * wts.w_ih[k * lh:(k + 1) * lh]
+         + wts.bias[k * lh:(k + 1) * lh] for k in range(4)]
+    return tuple(s * jnp.tanh(s * ak) + b
+                 for ak, s, b in zip(a, _GATE_SCALE[:, 0], _GATE_SHIFT[:, 0], strict=True))
+
+
 def _cell(act, c):
-    """LSTMCell update from gate activations [N,4,l_h]: -> (h', c', tanh(c')), float32."""
-    c = act[:, 1] * c + act[:, 0] * act[:, 2]
+    """LSTMCell update from gate activations (i, f, g, o): -> (h', c', tanh(c')), float32."""
+    c = act[1] * c + act[0] * act[2]
     t = jnp.tanh(c)
-    return act[:, 3] * t, c, t
+    return act[3] * t, c, t
 
 
 def _cell_bwd(act, c_prev, t, dh, dc):
@@ -151,7 +167,7 @@ def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
 
     def body(carry, _):
         z, x, c, h = carry
-        h_next, c_next, _ = _cell(_activations(z, x, wts), c)
+        h_next, c_next, _ = _cell(_gates(z, x, wts), c)
         h_next = h_next.astype(dt)
         saved = (z[:, :g4], c, _augment(h, x, dt))
         return (*_project(h_next, wts, grid), c_next, h_next), saved
@@ -159,7 +175,7 @@ def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
     z, x = _project(h0, wts, grid)
     (z, x, c, h), saved = jax.lax.scan(body, (z, x, c0, h0), None, length=steps - 1,
                                        unroll=unroll)
-    h_out, c_out, _ = _cell(_activations(z, x, wts), c)
+    h_out, c_out, _ = _cell(_gates(z, x, wts), c)
     last = (z[:, :g4], c, _augment(h, x, dt))
     return h_out.astype(dt), (saved, last, c_out, wts)
 
@@ -298,7 +314,7 @@ class GPPN(nn.Module):
             return _project(h, wts, grid)
 
         def cell(proj, c):
-            h, c, _ = _cell(_activations(*proj, wts), c)
+            h, c, _ = _cell(_gates(*proj, wts), c)
             return h.astype(dt), c
 
         return _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, keep)
