@@ -10,7 +10,10 @@ Columns: train mazes/s (training mazes of an epoch / the epoch's time, its short
 pass of one batch included), eval mazes/s, and compile seconds of an epoch and of evaluation.
 Best of ``--repeats`` timings; the bracketed ``[cpu]`` numbers divide by this process's CPU
 time over the cores instead of the wall clock (an idle-machine estimate when other processes
-share the cores).
+share the cores). The "matmul GFLOP/s" column calibrates the machine at that moment: the best
+rate of GPPN's recurrent matmul shape ([1800,150]x[150,704] float32, a micro-batch of 8
+15x15 mazes), timed right before the row's model. Shared VMs drift by 10-30% over an hour,
+and all columns move with it, so compare rows and runs at similar calibration values.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import os
 import time
 
 import jax
+import jax.numpy as jnp
 
 from jgppn.data import build_dataset
 from jgppn.models import PlannerConfig
@@ -59,6 +63,28 @@ def timed(fn, repeats: int) -> tuple[float, float]:
         best_wall = min(best_wall, time.perf_counter() - wall)
         best_cpu = min(best_cpu, (time.process_time() - cpu) / CORES)
     return best_wall, best_cpu
+
+
+CALIBRATION_SHAPE = (1800, 150, 704)  # GPPN's h·[w_hh | taps] per micro-batch of 8 mazes
+CALIBRATION_DOTS = 50
+
+
+@jax.jit
+def _calibration_loop(a, w):
+    def body(i, x):  # each product feeds the next, as in the recurrence
+        return jnp.tanh(jnp.dot(x, w)[:, :x.shape[1]])
+
+    return jax.lax.fori_loop(0, CALIBRATION_DOTS, body, a)
+
+
+def matmul_gflops(repeats: int) -> float:
+    """Best float32 GFLOP/s of the calibration matmul chain on this machine, now."""
+    m, k, n = CALIBRATION_SHAPE
+    a = jax.random.normal(jax.random.key(0), (m, k))
+    w = jax.random.normal(jax.random.key(1), (k, n)) / k
+    jax.block_until_ready(_calibration_loop(a, w))
+    wall, _ = timed(lambda: _calibration_loop(a, w), repeats)
+    return 2 * m * k * n * CALIBRATION_DOTS / wall / 1e9
 
 
 def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
@@ -118,17 +144,19 @@ def main(argv=None) -> int:
           f"mazes per epoch, eval on {args.eval_mazes} mazes; load average "
           f"{os.getloadavg()[0]:.1f} at start")
     head = ["model", "train mazes/s", "[cpu]", "eval mazes/s", "[cpu]", "compile epoch s",
-            "compile eval s"]
+            "compile eval s", "matmul GFLOP/s"]
     print("| " + " | ".join(head) + " |\n|---|" + "---:|" * (len(head) - 1), flush=True)
     for name in names:
         p, micro = VARIANTS[name]
         micro = micro if args.micro_batch is None else args.micro_batch
         config = TrainConfig(planner=p, batch_size=args.batch_size,
                              eval_batch_size=args.batch_size, micro_batch=micro)
+        gflops = matmul_gflops(args.repeats)
         r = bench(config, data, args.batches, args.repeats)
         label = f"{name} K={p.k} F={p.f} micro {micro_batch_size(config, args.batch_size, 15)}"
         print(f"| {label} | {r['train']:.1f} | {r['train_cpu']:.1f} | {r['eval']:.1f} | "
-              f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} |",
+              f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} | "
+              f"{gflops:.0f} |",
               flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.1f}")
     return 0
