@@ -12,8 +12,8 @@ Best of ``--repeats`` timings; the bracketed ``[cpu]`` numbers divide by this pr
 time over the cores instead of the wall clock (an idle-machine estimate when other processes
 share the cores). The "matmul GFLOP/s" column calibrates the machine at that moment: the best
 rate of GPPN's recurrent matmul shape ([1800,150]x[150,704] float32, a micro-batch of 8
-15x15 mazes), timed right before the row's model. Shared VMs drift by 10-30% over an hour,
-and all columns move with it, so compare rows and runs at similar calibration values.
+15x15 mazes), timed right before the row's model. Shared VMs drift by 10-30% over an hour;
+a low value flags a slow window, though memory-bound work can slow down more than it shows.
 """
 
 from __future__ import annotations
