@@ -80,8 +80,7 @@ def conv2d_pair(x: Array, k1: Array, b1: Array, k2: Array, dtype) -> Array:
         y = conv2d(x.astype(dtype), k1.astype(dtype)) + b1
         return conv2d(y.astype(dtype), k2.astype(dtype))
     x = x.astype(dtype)
-    phi = jnp.concatenate([extract_patches(x, f1) if f1 > 1 else x,
-                           jnp.ones(x.shape[:3] + (1,), dtype)], axis=-1)
+    phi = jnp.concatenate([extract_patches(x, f1), jnp.ones(x.shape[:3] + (1,), dtype)], axis=-1)
     w1 = jnp.concatenate([k1.reshape(width - 1, c), b1[None]], axis=0)  # [width, C]
     composed = jnp.einsum("jc,uvco->uvjo", w1, k2)  # float32: [F2,F2,width,Co]
     return conv2d(phi, composed.astype(dtype))
