@@ -275,11 +275,13 @@ def np_hypervin(p, mazes, goals, k, a, o, f, l_q):
 
 
 # l_h 24 / 48 exceed the stem's patch width 9·(O+1)+1, so conv2d_pair takes its composed path.
-@pytest.mark.parametrize("mechanism,l_h", [("news", 5), ("news", 24), ("diffdrive", 5),
-                                           ("diffdrive", 48)])
-def test_gppn_matches_numpy(mechanism, l_h):
+# An even batch runs the gradient-free forward as two chains of mazes, an odd one as one.
+@pytest.mark.parametrize("mechanism,l_h,batch", [("news", 5, 2), ("news", 24, 2),
+                                                 ("news", 5, 3), ("diffdrive", 5, 2),
+                                                 ("diffdrive", 48, 2)])
+def test_gppn_matches_numpy(mechanism, l_h, batch):
     mech = get_mechanism(mechanism)
-    mazes, goals = inputs(mechanism, size=6)
+    mazes, goals = inputs(mechanism, batch=batch, size=6)
     planner = make_planner(PlannerConfig(model="gppn", mechanism=mechanism, k=4, f=3, l_h=l_h))
     params = init(planner, mazes, goals)
     want, want_h = np_gppn(params, mazes, goals, 4, mech.num_actions, mech.num_orientations)
@@ -371,6 +373,18 @@ def test_gppn_custom_backward_matches_autodiff(k):
     want = loss_grads(dataclasses.replace(fast, impl="conv"), params, mazes, goals)
     jax.tree.map(lambda g, w: np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4),
                  loss_grads(fast, params, mazes, goals), want)
+
+
+def test_gppn_forward_same_with_and_without_gradients():
+    """The gradient-free forward (two chains of mazes, no saves) gives the differentiated
+    forward's logits."""
+    mazes, goals = inputs("news", batch=4, size=6)
+    fast = GPPN(4, 1, k=4, f=3, l_h=6)
+    params = init(fast, mazes, goals)
+    logits_vjp = jax.jit(lambda p: jax.vjp(lambda q: fast.apply({"params": q}, mazes, goals),
+                                           p)[0], compiler_options=FAST_COMPILE)(params)
+    np.testing.assert_allclose(run(fast, params, mazes, goals), logits_vjp, rtol=1e-6,
+                               atol=1e-6)
 
 
 @pytest.mark.parametrize("mechanism", ["news", "diffdrive"])

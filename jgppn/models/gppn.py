@@ -187,8 +187,36 @@ def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt
     Same maths as autodiff through the forward, with a hand-written backward pass: one reverse
     scan whose matmuls are all in [M,K]x[K,N] form (on CPU XLA runs transposed-operand bf16
     dots as slow float32 ones) and whose per-step elementwise work is a few fused passes.
+    Without differentiation (evaluation) it runs :func:`_recurrence_primal`, which saves
+    nothing for a backward pass.
     """
-    return _recurrence_fwd(h0, c0, wts, steps, grid, dt, unroll)[0]
+    return _recurrence_primal(h0, c0, wts, steps, grid, dt, unroll)
+
+
+# Mazes of a forward pass without gradients (evaluation) run as this many independent chains
+# when the batch divides: one chain's gate maths overlaps the other's matmul. Same-process A/B
+# on micro-batches of 8 mazes: forward 4-7% faster with 2 chains, 2% with 4 (the evaluation
+# loop, forward + metric, 1-5% in interleaved runs); the training forward, whose saves for the
+# backward pass already overlap its matmul, ran 4% slower with 2 chains, so it keeps one.
+_EVAL_CHAINS = 2
+
+
+def _recurrence_primal(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
+    """:func:`_recurrence_fwd`'s h (bit-identical: rows are independent), saving nothing."""
+    chains = _EVAL_CHAINS if grid[0] % _EVAL_CHAINS == 0 else 1
+    chain_grid = (grid[0] // chains, *grid[1:])
+
+    def update(z, x, c):
+        h, c, _ = _cell(_gates(z, x, wts), c)
+        return (*_project(h.astype(dt), wts, chain_grid), c)
+
+    def body(carry, _):
+        return tuple(update(*chain) for chain in carry), None
+
+    init = tuple((*_project(h, wts, chain_grid), c)
+                 for h, c in zip(jnp.split(h0, chains), jnp.split(c0, chains), strict=True))
+    carry, _ = jax.lax.scan(body, init, None, length=steps - 1, unroll=unroll)
+    return jnp.concatenate([_cell(_gates(z, x, wts), c)[0].astype(dt) for z, x, c in carry])
 
 
 def _recurrence_vjp_fwd(h0, c0, wts, steps, grid, dt, unroll):
