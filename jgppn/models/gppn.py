@@ -193,17 +193,19 @@ def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt
     return _recurrence_primal(h0, c0, wts, steps, grid, dt, unroll)
 
 
-# Mazes of a forward pass without gradients (evaluation) run as this many independent chains
-# when the batch divides: one chain's gate maths overlaps the other's matmul. Same-process A/B
-# on micro-batches of 8 mazes: forward 4-7% faster with 2 chains, 2% with 4 (the evaluation
-# loop, forward + metric, 1-5% in interleaved runs); the training forward, whose saves for the
-# backward pass already overlap its matmul, ran 4% slower with 2 chains, so it keeps one.
-_EVAL_CHAINS = 2
+# On CPU, the mazes of a forward pass without gradients (evaluation) run as this many
+# independent chains when the batch divides: one chain's gate maths overlaps the other's
+# matmul. Same-process A/B on micro-batches of 8 mazes: forward 4-7% faster with 2 chains, 2%
+# with 4 (the evaluation loop, forward + metric, 1-5% in interleaved runs); the training
+# forward, whose saves for the backward pass already overlap its matmul, ran 4% slower with 2
+# chains, so it keeps one. Accelerators keep one chain (half-size kernels, twice as many).
+CPU_EVAL_CHAINS = 2
 
 
 def _recurrence_primal(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
-    """:func:`_recurrence_fwd`'s h (bit-identical: rows are independent), saving nothing."""
-    chains = _EVAL_CHAINS if grid[0] % _EVAL_CHAINS == 0 else 1
+    """:func:`_recurrence_fwd`'s h, saving nothing (the same values: rows are independent)."""
+    chains = CPU_EVAL_CHAINS if jax.default_backend() == "cpu" else 1
+    chains = chains if grid[0] % chains == 0 else 1
     chain_grid = (grid[0] // chains, *grid[1:])
 
     def update(z, x, c):
