@@ -154,6 +154,13 @@ def _augment(h, x, dt):
     return jnp.concatenate([h.T, jnp.ones((1, h.shape[0]), dt), x.T.astype(dt)], axis=0)
 
 
+def _update(z, x, c, wts: GateWeights, grid, dt):
+    """One LSTM update from the projection (z, x) of h and c: -> (z', x', c', h')."""
+    h, c, _ = _cell(_gates(z, x, wts), c)
+    h = h.astype(dt)
+    return (*_project(h, wts, grid), c, h)
+
+
 def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
     """``steps`` ≥ 1 LSTM updates from (h0, c0) [N,l_h]: -> (h, saved for the backward pass).
 
@@ -167,10 +174,8 @@ def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
 
     def body(carry, _):
         z, x, c, h = carry
-        h_next, c_next, _ = _cell(_gates(z, x, wts), c)
-        h_next = h_next.astype(dt)
         saved = (z[:, :g4], c, _augment(h, x, dt))
-        return (*_project(h_next, wts, grid), c_next, h_next), saved
+        return _update(z, x, c, wts, grid, dt), saved
 
     z, x = _project(h0, wts, grid)
     (z, x, c, h), saved = jax.lax.scan(body, (z, x, c0, h0), None, length=steps - 1,
@@ -208,12 +213,8 @@ def _recurrence_primal(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
     chains = chains if grid[0] % chains == 0 else 1
     chain_grid = (grid[0] // chains, *grid[1:])
 
-    def update(z, x, c):
-        h, c, _ = _cell(_gates(z, x, wts), c)
-        return (*_project(h.astype(dt), wts, chain_grid), c)
-
     def body(carry, _):
-        return tuple(update(*chain) for chain in carry), None
+        return tuple(_update(z, x, c, wts, chain_grid, dt)[:3] for z, x, c in carry), None
 
     init = tuple((*_project(h, wts, chain_grid), c)
                  for h, c in zip(jnp.split(h0, chains), jnp.split(c0, chains), strict=True))
