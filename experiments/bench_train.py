@@ -14,6 +14,11 @@ share the cores). The "matmul GFLOP/s" column calibrates the machine at that mom
 rate of GPPN's recurrent matmul shape ([1800,150]x[150,704] float32, a micro-batch of 8
 15x15 mazes), timed right before the row's model. Shared VMs drift by 10-30% over an hour;
 a low value flags a slow window, though memory-bound work can slow down more than it shows.
+The "bound" columns divide that rate by the matrix-multiply FLOPs the row's epoch and
+evaluation do per maze (counted from their jaxprs by :func:`jgppn.flops.matmul_flops`,
+backward passes included): how fast the row would run at that moment if its matmuls ran at
+the calibration rate and nothing else took any time (a float32 rate: bfloat16 rows can beat
+it).
 """
 
 from __future__ import annotations
@@ -27,16 +32,19 @@ import jax
 import jax.numpy as jnp
 
 from jgppn.data import build_dataset
+from jgppn.flops import matmul_flops
 from jgppn.models import PlannerConfig
 from jgppn.training import (
     HParams,
     TrainConfig,
     check_hparams,
+    evaluate_params,
     jit_evaluate,
     jit_init_state,
     jit_run_epoch,
     micro_batch_size,
     prepare_data,
+    run_epoch,
 )
 
 CORES = len(os.sched_getaffinity(0))
@@ -88,9 +96,13 @@ def matmul_gflops(repeats: int) -> float:
 
 
 def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
+    """Mazes/s and compile seconds of an epoch and of evaluation, and their matmul FLOPs."""
     batch_size = config.batch_size
     hparams = check_hparams(HParams())
     state = jit_init_state(config, jax.random.key(0), hparams, data.train)
+    flops_train = matmul_flops(run_epoch, config, state, hparams, data, static_argnums=(0,))
+    flops_eval = matmul_flops(evaluate_params, config, state.params, data.test,
+                              static_argnums=(0,))
 
     tic = time.perf_counter()
     epoch = jit_run_epoch.lower(config, state, hparams, data).compile()
@@ -112,7 +124,8 @@ def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
     n_train, n_eval = batches * batch_size, data.test.mazes.shape[0]
     return {"train": n_train / train_wall, "train_cpu": n_train / train_cpu,
             "eval": n_eval / eval_wall, "eval_cpu": n_eval / eval_cpu,
-            "compile_train": compile_train, "compile_eval": compile_eval}
+            "compile_train": compile_train, "compile_eval": compile_eval,
+            "flops_train": flops_train / n_train, "flops_eval": flops_eval / n_eval}
 
 
 def main(argv=None) -> int:
@@ -144,7 +157,7 @@ def main(argv=None) -> int:
           f"mazes per epoch, eval on {args.eval_mazes} mazes; load average "
           f"{os.getloadavg()[0]:.1f} at start")
     head = ["model", "train mazes/s", "[cpu]", "eval mazes/s", "[cpu]", "compile epoch s",
-            "compile eval s", "matmul GFLOP/s"]
+            "compile eval s", "matmul GFLOP/s", "bound train", "bound eval"]
     print("| " + " | ".join(head) + " |\n|---|" + "---:|" * (len(head) - 1), flush=True)
     for name in names:
         p, micro = VARIANTS[name]
@@ -156,7 +169,8 @@ def main(argv=None) -> int:
         label = f"{name} K={p.k} F={p.f} micro {micro_batch_size(config, args.batch_size, 15)}"
         print(f"| {label} | {r['train']:.1f} | {r['train_cpu']:.1f} | {r['eval']:.1f} | "
               f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} | "
-              f"{gflops:.0f} |",
+              f"{gflops:.0f} | {gflops * 1e9 / r['flops_train']:.1f} | "
+              f"{gflops * 1e9 / r['flops_eval']:.1f} |",
               flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.1f}")
     return 0

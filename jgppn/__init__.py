@@ -1,6 +1,7 @@
 """jgppn: Gated Path Planning Networks (Lee, Parisotto et al., ICML 2018) in JAX/Flax."""
 
 from jgppn.data import Dataset, Split, build_dataset, load_dataset, save_dataset
+from jgppn.flops import matmul_flops
 from jgppn.mazes import generate_maze, generate_mazes, generate_mazes_and_goals
 from jgppn.mechanisms import DIFFDRIVE, MOORE, NEWS, Mechanism, get_mechanism
 from jgppn.metrics import (
@@ -28,6 +29,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Dataset", "HParams", "PlannerConfig", "Split", "SweepSpec", "TrainConfig",
     "build_dataset", "count_params", "fit", "load_dataset", "make_planner", "make_train",
+    "matmul_flops",
     "prepare_data", "run_sweep", "save_dataset", "sweep_train", "train_run",
     "DIFFDRIVE", "MOORE", "NEWS", "Mechanism", "PolicyMetrics", "actions_from_logits",
     "generate_maze", "generate_mazes", "generate_mazes_and_goals", "get_mechanism",
