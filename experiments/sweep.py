@@ -28,8 +28,8 @@ GRID_FLAGS = {  # flag dest -> (spec key, element type)
 }
 SCALAR_FLAGS = {"name": str, "epochs": int, "batch_size": int, "optimizer": str,
                 "eval_batch_size": int, "gppn_gate": str, "dtype": str, "unroll": int,
-                "data": str, "train_size": int, "valid_size": int, "test_size": int,
-                "data_seed": int, "data_dir": str}
+                "micro_batch": int, "data": str, "train_size": int, "valid_size": int,
+                "test_size": int, "data_seed": int, "data_dir": str}
 
 
 class FlagError(ValueError):

@@ -136,8 +136,14 @@ def check_preset(preset: str) -> str:
 
 
 def spec_key(spec: SweepSpec) -> str:
-    """``spec.name`` plus a hash of everything else that changes results (not data_dir)."""
+    """``spec.name`` plus a hash of everything else that changes results (not data_dir).
+
+    ``micro_batch`` changes only float rounding; it joins the hash when set (not 0), so that
+    specs from before it existed keep their keys and cached results.
+    """
     body = {k: v for k, v in spec.to_dict().items() if k not in ("name", "data_dir")}
+    if body["micro_batch"] == 0:
+        del body["micro_batch"]
     digest = hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:8]
     return f"{spec.name}-{digest}"
 

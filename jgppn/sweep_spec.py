@@ -196,6 +196,7 @@ class SweepSpec:
     gppn_gate: str = "single"
     dtype: str = "float32"
     unroll: int = 1
+    micro_batch: int = 0  # mazes per forward/backward pass (speed only); 0: automatic
     # data: a file (``{mechanism}`` and ``{size}`` are substituted), or built and cached
     data: str | None = None
     train_size: int = 25000
@@ -235,6 +236,7 @@ class SweepSpec:
         set_("rmsprop_eps", _float_list("rmsprop_eps", self.rmsprop_eps, 0.0))
         for key in ("epochs", "batch_size", "eval_batch_size", "unroll"):
             _int_setting(key, getattr(self, key), 1)
+        _int_setting("micro_batch", self.micro_batch, 0)
         _choice("optimizer", self.optimizer, OPTIMIZERS)
         _choice("gppn_gate", self.gppn_gate, GATES)
         _choice("dtype", self.dtype, DTYPES)
@@ -341,7 +343,7 @@ class SweepSpec:
                                 gppn_gate=self.gppn_gate, dtype=self.dtype, unroll=self.unroll)
         return TrainConfig(planner=planner, epochs=self.epochs, batch_size=self.batch_size,
                            optimizer=self.optimizer, mask_walls=self.mask_walls,
-                           eval_batch_size=self.eval_batch_size)
+                           eval_batch_size=self.eval_batch_size, micro_batch=self.micro_batch)
 
 
 def run_hparams(run: dict) -> HParams:

@@ -76,6 +76,8 @@ def test_spec_grid_groups_and_runs():
     assert runs[3]["learning_rate"] == 5e-3
     assert SweepSpec.from_dict(spec.to_dict()) == spec
     assert SweepSpec.from_dict({"mechanisms": "differential_drive"}).mechanisms == ("diffdrive",)
+    assert spec.train_config(groups[0]).micro_batch == 0
+    assert spec.replace(micro_batch=4).train_config(groups[0]).micro_batch == 4
 
 
 @pytest.mark.parametrize("raw, match", [
@@ -98,6 +100,7 @@ def test_spec_grid_groups_and_runs():
     ({"models": ["vin", "gppn"], "ks": {"vin": [3]}}, "no values for models \\['gppn'\\]"),
     ({"train_size": 8}, "train_size=8: must be an integer >= 32"),
     ({"data": "x_{nope}.npz"}, "data=.*only \\{mechanism\\} and \\{size\\}"),
+    ({"micro_batch": -1}, "micro_batch=-1: must be an integer >= 0"),
 ])
 def test_bad_specs_raise_one_clear_error(raw, match):
     with pytest.raises(SweepSpecError, match=match):
@@ -119,6 +122,8 @@ def test_bad_spec_file_and_cli_fail_before_compiling(tmp_path, monkeypatch, caps
     assert "fs=[4]: 4 is even" in capsys.readouterr().err
     assert sweep_cli.main(["--ks", "vin=5", "--ks", "7", "--out", str(tmp_path / "o")]) == 2
     assert "mix of per-model" in capsys.readouterr().err
+    assert sweep_cli.main(["--micro-batch", "-2", "--out", str(tmp_path / "o")]) == 2
+    assert "micro_batch=-2: must be an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 
