@@ -190,6 +190,24 @@ def _merge_micro_batches(x):
     return x.reshape(-1, *x.shape[2:])
 
 
+def micro_batched_grads(grad_fn, params, batch, size: int):
+    """``grad_fn(params, batch) -> ((loss, aux), grads)`` over ``batch`` ([B, ...] arrays) as
+    micro-batches of ``size`` mazes in a ``lax.scan``: losses and gradients summed (so each
+    part's loss must carry its share of the whole batch's normalisation), ``aux`` ([size,
+    ...] per part) merged back to [B, ...]. One call of ``grad_fn`` when ``size`` is B.
+    """
+    if size == jax.tree.leaves(batch)[0].shape[0]:
+        return grad_fn(params, batch)
+
+    def accumulate(total, part):
+        (loss, aux), grads = grad_fn(params, part)
+        return jax.tree.map(jnp.add, total, (loss, grads)), aux
+
+    zero = (jnp.float32(0), jax.tree.map(jnp.zeros_like, params))
+    (loss, grads), aux = jax.lax.scan(accumulate, zero, _split_micro_batches(batch, size))
+    return (loss, jax.tree.map(_merge_micro_batches, aux)), grads
+
+
 def make_optimizer(config: TrainConfig, hparams: HParams) -> optax.GradientTransformation:
     """Global-norm clipping, then the configured optimizer at the (traced) learning rate."""
     if config.optimizer == "rmsprop":
@@ -302,25 +320,13 @@ def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
         return _cross_entropy_sum(logits, batch.actions, batch.mazes,
                                   config.mask_walls) / count, logits
 
-    def loss_and_grads(params, batch):
-        count = _loss_count(batch.mazes, config.planner.num_orientations, config.mask_walls)
-        grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-        if micro == config.batch_size:
-            return grad_fn(params, batch, count)
-
-        def accumulate(total, part):
-            (loss, logits), grads = grad_fn(params, part, count)
-            return jax.tree.map(jnp.add, total, (loss, grads)), logits
-
-        zero = (jnp.float32(0), jax.tree.map(jnp.zeros_like, params))
-        (loss, grads), logits = jax.lax.scan(accumulate, zero,
-                                             _split_micro_batches(batch, micro))
-        return (loss, _merge_micro_batches(logits)), grads
-
     def step(carry, index):
         params, opt_state = carry
         batch = _take(data.train, index)
-        (loss, logits), grads = loss_and_grads(params, batch)
+        count = _loss_count(batch.mazes, config.planner.num_orientations, config.mask_walls)
+        (loss, logits), grads = micro_batched_grads(
+            jax.value_and_grad(partial(loss_fn, count=count), has_aux=True), params, batch,
+            micro)
         updates, opt_state = tx.update(grads, opt_state, params)
         m = _batch_metrics(mech, batch, jax.lax.stop_gradient(logits))
         return (optax.apply_updates(params, updates), opt_state), jnp.stack(

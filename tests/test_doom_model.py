@@ -37,10 +37,12 @@ from jgppn.doom.training import (
     config_to_dict,
     doom_split,
     fit_doom,
+    jit_init_state,
+    jit_train_steps,
     make_train,
 )
 from jgppn.models import PlannerConfig, count_params, make_planner
-from jgppn.training import HParams
+from jgppn.training import HParams, check_hparams
 
 FRONT = ((-1, 0), (0, 1), (0, -1), (1, 0))  # view directions N, E, W, S as (dy, dx)
 
@@ -232,6 +234,12 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     with pytest.raises(Stop):
         fit_doom(config, data_dir, 0, tmp_path / "a", hparams, progress=False,
                  on_epoch=stop_after_one)
+    # a run started before micro_batch existed resumes (its default is filled in)
+    with open(tmp_path / "a" / "config.json") as handle:
+        record = json.load(handle)
+    del record["config"]["micro_batch"]
+    with open(tmp_path / "a" / "config.json", "w") as handle:
+        json.dump(record, handle)
     resumed = fit_doom(config, data_dir, 0, tmp_path / "a", hparams, resume=True,
                        progress=False)
     whole = fit_doom(config, data_dir, 0, tmp_path / "b", hparams, progress=False)
@@ -259,6 +267,30 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     assert os.path.isdir(tmp_path / "b" / "checkpoints")
     with pytest.raises(ValueError, match="already holds a run"):
         fit_doom(config, data_dir, 0, tmp_path / "b", hparams, progress=False)
+
+
+def test_micro_batches_give_the_whole_batch_updates(news_dataset):
+    """A batch as micro-batches of 2 mazes: the same loss normalisation (policy over the
+    whole batch's free states, whose count differs between micro-batches; design BCE over
+    its cells), so the same updates to rounding."""
+    split = news_dataset.train
+    data = doom_split("news", synthetic_views(split.mazes[:16], 16), split.mazes[:16],
+                      split.goal_maps[:16], split.actions[:16])
+    order = jnp.arange(16).reshape(2, 8)
+    hparams = check_hparams(HParams(learning_rate=3e-3))
+    out = {}
+    for micro in (8, 2):
+        config = tiny_config("vin", mask_walls=True, micro_batch=micro)
+        state = jit_init_state(config, jax.random.key(0), hparams, data)
+        out[micro] = jit_train_steps(config, state.params, state.opt_state, hparams, data,
+                                     order)
+    params, _, per_batch = out[8]
+    micro_params, _, micro_per_batch = out[2]
+    np.testing.assert_allclose(micro_per_batch, per_batch, rtol=1e-5, atol=1e-6)
+    for a, b in zip(jax.tree.leaves(micro_params), jax.tree.leaves(params), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert not np.allclose(jax.tree.leaves(params)[0],
+                           jax.tree.leaves(state.params)[0])  # the updates did something
 
 
 @pytest.mark.slow

@@ -57,10 +57,14 @@ from jgppn.training import (
     HParams,
     TrainConfig,
     TrainState,
+    _cross_entropy_sum,
+    _loss_count,
     check_hparams,
     cross_entropy,
     epochs_to_reach,
     make_optimizer,
+    micro_batch_size,
+    micro_batched_grads,
     train_run,
 )
 
@@ -80,7 +84,8 @@ without the border cells (see :func:`jgppn.doom.model.design_accuracy`)."""
 
 @dataclass(frozen=True)
 class DoomTrainConfig:
-    """Static settings of a 3D training run. ``design_weight`` scales the design BCE."""
+    """Static settings of a 3D training run. ``design_weight`` scales the design BCE;
+    ``micro_batch`` is the 2D one (:func:`jgppn.training.micro_batch_size`; 0: automatic)."""
 
     model: DoomModelConfig = dataclasses.field(default_factory=DoomModelConfig)
     epochs: int = 100
@@ -89,6 +94,7 @@ class DoomTrainConfig:
     mask_walls: bool = False
     eval_batch_size: int = 32
     design_weight: float = 1.0
+    micro_batch: int = 0
 
     def __post_init__(self):
         _ = self.train_config  # validates the shared fields
@@ -106,7 +112,8 @@ class DoomTrainConfig:
         """The 2D TrainConfig of the shared fields (optimizer, batch sizes, loss masking)."""
         return TrainConfig(planner=self.model.planner, epochs=self.epochs,
                            batch_size=self.batch_size, optimizer=self.optimizer,
-                           mask_walls=self.mask_walls, eval_batch_size=self.eval_batch_size)
+                           mask_walls=self.mask_walls, eval_batch_size=self.eval_batch_size,
+                           micro_batch=self.micro_batch)
 
 
 PAPER_HPARAMS = HParams(learning_rate=5e-4)
@@ -294,17 +301,24 @@ def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
     Returns ``(params, opt_state, per_batch [num_batches, 7])`` (metrics before each update).
     """
     tx = make_optimizer(config.train_config, hparams)
+    micro = micro_batch_size(config.train_config, config.batch_size, split.mazes.shape[1])
 
-    def loss_fn(p, batch):
-        logits, design_logits = forward(config, p, batch)
-        policy = cross_entropy(logits, batch.actions, batch.mazes, config.mask_walls)
-        design = design_bce(design_logits, batch.mazes)
+    def loss_fn(p, part, policy_count):
+        """``part``'s share of the whole batch's loss (the same maths in micro-batches)."""
+        logits, design_logits = forward(config, p, part)
+        policy = _cross_entropy_sum(logits, part.actions, part.mazes,
+                                    config.mask_walls) / policy_count
+        design = design_bce(design_logits, part.mazes) * (part.mazes.shape[0]
+                                                          / config.batch_size)
         return policy + config.design_weight * design, (logits, design_logits)
 
     def step(carry, index):
         p, o = carry
         batch = _take(split, index)
-        (_, (logits, design_logits)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, batch)
+        count = _loss_count(batch.mazes, config.planner.num_orientations, config.mask_walls)
+        (_, (logits, design_logits)), grads = micro_batched_grads(
+            jax.value_and_grad(partial(loss_fn, policy_count=count), has_aux=True), p, batch,
+            micro)
         updates, o = tx.update(grads, o, p)
         m = per_maze_metrics(config, batch, jax.lax.stop_gradient(logits),
                              jax.lax.stop_gradient(design_logits)).mean(axis=0)
@@ -609,7 +623,8 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
               "hparams": {k: float(v) for k, v in hparams._asdict().items()},
               "seed": int(seed), "data": data_dir, "data_config": data_config}
     history_path = os.path.join(run_dir, "history.jsonl")
-    open_run_dir(run_dir, record, ("config", "hparams", "seed", "data_config"), resume)
+    open_run_dir(run_dir, record, ("config", "hparams", "seed", "data_config"), resume,
+                 normalise={"config": lambda raw: config_to_dict(config_from_dict(raw))})
 
     tic = time.perf_counter()
     data = None
