@@ -35,9 +35,14 @@ def draw_maze(maze, goal=None, ax=None, title: str | None = None):
     fig, ax = _axes(ax)
     maze = np.asarray(maze)
     ax.imshow(maze, cmap="Greys_r", vmin=-0.3, vmax=1.0, interpolation="nearest")
+    return _finish(ax, goal, title, "tab:green", 9)
+
+
+def _finish(ax, goal, title: str | None, color: str, markersize: int):
+    """The goal ``(o, y, x)`` (or a goal map) as a dot, no ticks, the title; -> ax."""
     if goal is not None:
-        goal = _goal_tuple(goal)
-        ax.plot(goal[2], goal[1], "o", color="tab:green", markersize=9, markeredgecolor="k")
+        g = _goal_tuple(goal)
+        ax.plot(g[2], g[1], "o", color=color, markersize=markersize, markeredgecolor="k")
     ax.set_xticks([])
     ax.set_yticks([])
     if title:
@@ -63,14 +68,7 @@ def draw_values(maze, values, goal=None, ax=None, title: str | None = None,
     image = ax.imshow(shown, cmap=cmap, interpolation="nearest")
     fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
     _draw_walls(ax, maze)
-    if goal is not None:
-        g = _goal_tuple(goal)
-        ax.plot(g[2], g[1], "o", color="tab:red", markersize=8, markeredgecolor="k")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    if title:
-        ax.set_title(title)
-    return ax
+    return _finish(ax, goal, title, "tab:red", 8)
 
 
 def draw_policy(maze, actions, mechanism="news", goal=None, orientation: int = 0,

@@ -338,19 +338,27 @@ def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
     train_loss, train_opt, train_suc = per_batch.mean(axis=0)
     val_loss, val_opt, val_suc = evaluate_params(config, params, data.valid)
 
-    finite = jnp.isfinite(train_loss) & jnp.isfinite(val_loss) & jnp.all(jnp.stack(
+    new_state = next_state(state, params, opt_state, key,
+                           jnp.isfinite(train_loss) & jnp.isfinite(val_loss), val_opt)
+    return new_state, EpochMetrics(train_loss, train_opt, train_suc, val_loss, val_opt,
+                                   val_suc, new_state.diverged)
+
+
+def next_state(state: TrainState, params, opt_state, key, finite, val_opt) -> TrainState:
+    """The state after an epoch that trained ``params``: divergence (sticky) when ``finite``
+    (the epoch's losses) is false or a parameter is not finite; the best-by-validation-%Opt
+    selection of ``params`` when not diverged and ``val_opt`` beats the best so far."""
+    finite = finite & jnp.all(jnp.stack(
         [jnp.all(jnp.isfinite(p)) for p in jax.tree.leaves(params)]))
     diverged = state.diverged | ~finite
     improved = ~diverged & (val_opt > state.best_val_opt)
     best_params = jax.tree.map(lambda new, old: jnp.where(improved, new, old), params,
                                state.best_params)
-    new_state = TrainState(
+    return TrainState(
         params, opt_state, best_params,
         jnp.where(improved, val_opt, state.best_val_opt),
         jnp.where(improved, state.epoch + 1, state.best_epoch).astype(jnp.int32),
         state.epoch + 1, jax.random.key_data(key), diverged)
-    return new_state, EpochMetrics(train_loss, train_opt, train_suc, val_loss, val_opt,
-                                   val_suc, diverged)
 
 
 def epochs_to_reach(val_opt, thresholds=THRESHOLDS):

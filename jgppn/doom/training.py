@@ -65,6 +65,7 @@ from jgppn.training import (
     make_optimizer,
     micro_batch_size,
     micro_batched_grads,
+    next_state,
     train_run,
 )
 
@@ -330,19 +331,10 @@ def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
 
 def finish_epoch(state: TrainState, params, opt_state, key, train_means, val_means):
     """The epoch's new state (divergence, best-by-validation-%Opt selection) and metrics."""
-    finite = jnp.all(jnp.isfinite(train_means)) & jnp.all(jnp.isfinite(val_means)) & jnp.all(
-        jnp.stack([jnp.all(jnp.isfinite(p)) for p in jax.tree.leaves(params)]))
-    diverged = state.diverged | ~finite
-    val_opt = val_means[METRICS.index("opt")]
-    improved = ~diverged & (val_opt > state.best_val_opt)
-    best_params = jax.tree.map(lambda new, old: jnp.where(improved, new, old), params,
-                               state.best_params)
-    new_state = TrainState(
-        params, opt_state, best_params,
-        jnp.where(improved, val_opt, state.best_val_opt),
-        jnp.where(improved, state.epoch + 1, state.best_epoch).astype(jnp.int32),
-        state.epoch + 1, jax.random.key_data(key), diverged)
-    return new_state, EpochMetrics(*train_means, *val_means, diverged)
+    finite = jnp.all(jnp.isfinite(train_means)) & jnp.all(jnp.isfinite(val_means))
+    new_state = next_state(state, params, opt_state, key, finite,
+                           val_means[METRICS.index("opt")])
+    return new_state, EpochMetrics(*train_means, *val_means, new_state.diverged)
 
 
 def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
