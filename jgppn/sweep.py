@@ -365,6 +365,10 @@ def _check_spec_file(out_dir: str, spec: SweepSpec, resume: bool) -> None:
             raise SweepError(f"{out_dir} already holds a sweep; pass resume (--resume) to "
                              "continue it, or choose another output directory")
         before = read_json(path)
+        try:  # fill in the defaults of keys added since the sweep was started
+            before = SweepSpec.from_dict(before).to_dict()
+        except SweepSpecError:
+            pass  # compared as it is: the difference is reported below
         now = spec.to_dict()
         changed = [f"{k}: {before.get(k)!r} -> {now.get(k)!r}"
                    for k in sorted(set(before) | set(now)) if before.get(k) != now.get(k)]

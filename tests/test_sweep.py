@@ -127,6 +127,18 @@ def test_bad_spec_file_and_cli_fail_before_compiling(tmp_path, monkeypatch, caps
     assert not (tmp_path / "o").exists()
 
 
+def test_resume_accepts_a_spec_file_from_before_new_keys(tmp_path):
+    """A sweep directory started before ``micro_batch`` existed resumes (its default is
+    filled in); a real difference is still refused, naming the key."""
+    spec = SweepSpec.from_dict({"models": ["vin"], "epochs": 2})
+    old = spec.to_dict()
+    del old["micro_batch"]
+    (tmp_path / "spec.json").write_text(json.dumps(old))
+    sweep_lib._check_spec_file(str(tmp_path), spec, resume=True)
+    with pytest.raises(SweepError, match="epochs: 2 -> 3"):
+        sweep_lib._check_spec_file(str(tmp_path), spec.replace(epochs=3), resume=True)
+
+
 # ------------------------------------------------------------------------------ equality
 
 
