@@ -141,7 +141,7 @@ def train_config(preset: Preset, model: str, mechanism: str):
 def run_cell(preset: Preset, model: str, mechanism: str, data: str, run_dir: str, seed: int,
              progress: bool) -> dict:
     """The summary of one (model, mechanism) cell: read if finished, else trained/resumed."""
-    from jgppn.doom.training import RunError, config_from_dict, config_to_dict, fit_doom
+    from jgppn.doom.training import RunError, config_to_dict, fit_doom, normalised_config_dict
     from jgppn.fileio import read_json
     from jgppn.training import HParams
 
@@ -150,8 +150,8 @@ def run_cell(preset: Preset, model: str, mechanism: str, data: str, run_dir: str
     summary_path = os.path.join(run_dir, "summary.json")
     if os.path.exists(summary_path):
         before = read_json(os.path.join(run_dir, "config.json"))
-        stored = config_to_dict(config_from_dict(before["config"]))  # defaults filled in
-        if (stored != config_to_dict(config) or before["seed"] != seed
+        if (normalised_config_dict(before["config"]) != config_to_dict(config)
+                or before["seed"] != seed
                 or before["hparams"]["learning_rate"] != hparams.learning_rate):
             raise RunError(f"{run_dir} holds a run with other settings than preset "
                            f"{preset.name!r} now has; remove it (or use another --out)")

@@ -135,15 +135,16 @@ def check_preset(preset: str) -> str:
     return preset
 
 
-def spec_key(spec: SweepSpec) -> str:
-    """``spec.name`` plus a hash of everything else that changes results (not data_dir).
+# SweepSpec keys added after results were cached: the hash leaves them out while they keep
+# their default, so that earlier specs keep their keys (and their cached results).
+LATER_SPEC_KEYS = ("micro_batch",)
 
-    ``micro_batch`` changes only float rounding; it joins the hash when set (not 0), so that
-    specs from before it existed keep their keys and cached results.
-    """
-    body = {k: v for k, v in spec.to_dict().items() if k not in ("name", "data_dir")}
-    if body["micro_batch"] == 0:
-        del body["micro_batch"]
+
+def spec_key(spec: SweepSpec) -> str:
+    """``spec.name`` plus a hash of everything else that changes results (not data_dir)."""
+    defaults = SweepSpec().to_dict()
+    body = {k: v for k, v in spec.to_dict().items() if k not in ("name", "data_dir")
+            and not (k in LATER_SPEC_KEYS and v == defaults[k])}
     digest = hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:8]
     return f"{spec.name}-{digest}"
 

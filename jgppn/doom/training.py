@@ -452,6 +452,11 @@ def config_from_dict(raw: dict) -> DoomTrainConfig:
                            **raw)
 
 
+def normalised_config_dict(raw: dict) -> dict:
+    """A stored config dict with the defaults of fields added since it was written."""
+    return config_to_dict(config_from_dict(raw))
+
+
 # ------------------------------------------------------------------------------ streaming
 
 def _load_shard(directory, entry: dict, keys) -> dict:
@@ -616,7 +621,7 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
               "seed": int(seed), "data": data_dir, "data_config": data_config}
     history_path = os.path.join(run_dir, "history.jsonl")
     open_run_dir(run_dir, record, ("config", "hparams", "seed", "data_config"), resume,
-                 normalise={"config": lambda raw: config_to_dict(config_from_dict(raw))})
+                 normalise={"config": normalised_config_dict})
 
     tic = time.perf_counter()
     data = None
@@ -713,6 +718,7 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
 __all__ = [
     "METRICS", "DoomData", "DoomSplit", "DoomTrainConfig", "EpochMetrics", "RunError",
     "check_data_matches", "config_from_dict", "config_to_dict", "doom_split",
+    "normalised_config_dict",
     "optimal_distances_fixed",
     "evaluate_params", "evaluate_sums", "finish_epoch", "fit_doom", "forward", "init_state",
     "load_doom_data", "make_train", "num_params", "PAPER_HPARAMS", "per_maze_metrics",
