@@ -7,6 +7,16 @@ a free state with no path to the goal counts as optimal (sentinel equals sentine
 successful, so an oracle scores 100 %Opt and slightly under 100 %Suc; ``reachable_only=True``
 gives the corrected variant, whose denominators count only states with a path.
 
+SPL (success weighted by path length, Anderson et al. 2018, as DiffPlan reports it) is the
+mean over *eligible* states of ``S * l / max(p, l)``: ``l`` the optimal distance, ``p`` the
+length of the policy's path, ``S`` 1 if that path reaches the goal (else 0). Eligible states
+are free states with a path to the goal that are not goal states; a goal state is a state the
+goal map marks (the metric's absorbing states), which are exactly the states at optimal
+distance 0, so ``0 < l < sentinel``. For differential drive a state is (orientation, y, x)
+and only the goal's own orientation is a goal state. SPL ignores ``reachable_only`` (it only
+ever counts states with a path). A maze with no eligible state scores 1.0 (nothing to fail
+at), so the oracle scores exactly 1.0 on every maze and the value is never NaN.
+
 The policy's path lengths come from pointer doubling over the policy's successor graph: a
 fixed ``ceil(log2(O*S*S))`` rounds of gathers, no while loop, exact.
 """
@@ -26,10 +36,11 @@ from jgppn.planning import _check_shapes, _optimal_distances, unreachable_distan
 
 
 class PolicyMetrics(NamedTuple):
-    """Per-maze fractions in [0, 1], each float32 [N]."""
+    """Per-maze fractions in [0, 1], each float32 [N]: %Opt, %Suc and SPL (module doc)."""
 
     optimal: jax.Array
     success: jax.Array
+    spl: jax.Array
 
 
 def _successor_tables(mechanism: Mechanism, size: int):
@@ -104,17 +115,33 @@ def policy_distances(mechanism: str | Mechanism, mazes, goal_maps, actions) -> j
 
 
 def metrics_from_distances(mazes, optimal, achieved, reachable_only: bool = False):
-    """%Opt and %Suc fractions [N] from optimal and policy distances [N, O, S, S]."""
+    """%Opt, %Suc and SPL fractions [N] from optimal and policy distances [N, O, S, S]
+    (the sentinel where there is no path); SPL as the module doc defines it."""
     num_o, size = optimal.shape[-3], optimal.shape[-1]
     big = unreachable_distance(num_o, size)
-    counted = jnp.broadcast_to((mazes > 0)[:, None], optimal.shape)
-    if reachable_only:
-        counted = counted & (optimal < big)
+    free = jnp.broadcast_to((mazes > 0)[:, None], optimal.shape)
+    counted = free & (optimal < big) if reachable_only else free
     total = jnp.maximum(counted.sum(axis=(1, 2, 3)), 1).astype(jnp.float32)
     is_optimal = counted & (achieved == optimal)
     is_success = counted & (achieved < big)
     return PolicyMetrics(is_optimal.sum(axis=(1, 2, 3)) / total,
-                         is_success.sum(axis=(1, 2, 3)) / total)
+                         is_success.sum(axis=(1, 2, 3)) / total,
+                         spl_from_distances(mazes, optimal, achieved))
+
+
+def spl_from_distances(mazes, optimal, achieved):
+    """Per-maze SPL float32 [N] from optimal and policy distances int [N, O, S, S]: the mean
+    of ``S * l / max(p, l)`` over free states with ``0 < l < sentinel``; 1.0 where a maze has
+    no such state."""
+    num_o, size = optimal.shape[-3], optimal.shape[-1]
+    big = unreachable_distance(num_o, size)
+    eligible = (mazes > 0)[:, None] & (optimal > 0) & (optimal < big)
+    success = eligible & (achieved < big)
+    ell = optimal.astype(jnp.float32)
+    ratio = ell / jnp.maximum(jnp.maximum(achieved, optimal), 1).astype(jnp.float32)
+    summed = jnp.where(success, ratio, 0.0).sum(axis=(1, 2, 3))
+    count = eligible.sum(axis=(1, 2, 3))
+    return jnp.where(count > 0, summed / jnp.maximum(count, 1), 1.0).astype(jnp.float32)
 
 
 @partial(jax.jit, static_argnames=("mechanism", "reachable_only"))
@@ -125,11 +152,12 @@ def _policy_metrics(mechanism, mazes, goal_maps, actions, distances, reachable_o
 
 def policy_metrics(mechanism: str | Mechanism, mazes, goal_maps, actions, *,
                    distances=None, reachable_only: bool = False) -> PolicyMetrics:
-    """Per-maze %Opt and %Suc (fractions, each float32 [N]) of the policy ``actions``.
+    """Per-maze %Opt, %Suc and SPL (fractions, each float32 [N]) of the policy ``actions``.
 
     ``actions`` int [N, O, S, S] gives the action at every state (e.g. the argmax of a
     planner's logits, :func:`actions_from_logits`). ``distances`` may pass precomputed
     optimal distances to skip that search. Average over mazes with a plain mean.
+    ``reachable_only`` changes %Opt and %Suc only (SPL always counts states with a path).
     """
     mech = get_mechanism(mechanism)
     mazes, goal_maps, actions = (jnp.asarray(a) for a in (mazes, goal_maps, actions))

@@ -93,6 +93,19 @@ def rollout_metrics(mechanism: str, maze, goal: tuple, actions, reachable_only=F
     return optimal / total, success / total
 
 
+def rollout_spl(mechanism: str, maze, goal: tuple, actions, empty: float = 1.0) -> float:
+    """SPL of one maze by explicit rollouts: the mean of ``S * l / max(p, l)`` over the free
+    states with a path that are not the goal (``l`` BFS distance, ``p`` rollout steps, ``S``
+    whether the rollout arrives); ``empty`` when there is no such state."""
+    dist = bfs_distances(mechanism, maze, goal)
+    terms = []
+    for state in zip(*np.nonzero(dist > 0), strict=True):
+        state = tuple(int(v) for v in state)
+        got = rollout_distance(mechanism, maze, goal, actions, state)
+        terms.append(0.0 if got < 0 else dist[state] / max(got, dist[state]))
+    return float(np.mean(terms)) if terms else empty
+
+
 def room_graph_is_spanning_tree(maze: np.ndarray) -> bool:
     """For a maze without decimation: rooms at odd indices joined by exactly rooms-1 carved
     wall cells, all rooms connected, and nothing else free."""
