@@ -1,0 +1,377 @@
+"""The prepared device check: ``PYTHONPATH=. python -m experiments.gpu_check [--budget-s 540]``.
+
+One command for a session that is lent an accelerator (15 minutes of device time in all), so
+that the time goes to measuring, not debugging. It runs from a checkout on an image that has
+JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this order:
+
+1. ``environment``: JAX version, backend, devices, their memory.
+2. ``train``: :func:`experiments.bench_train.bench` rows (an epoch of training and the
+   evaluation pass, after compilation) for VIN, GPPN and Hyper-VIN at the paper's sizes
+   (15x15 NEWS, batch 32; VIN K=20 F=5, GPPN K=20 F=9, l_h 150 / l_q 600; Hyper-VIN K=20 F=3
+   at Table 9's l_h 75 / l_q 300), each in float32 at the highest matmul precision, at JAX's
+   default matmul precision (TF32 on recent NVIDIA GPUs) and in bfloat16, and for each
+   planner implementation the build offers (patch matmuls and ``lax.conv``), with compile
+   seconds, matmul TFLOP/s achieved, and the device's peak memory.
+3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweep` programs) against
+   the single run: the summed rate over the single run's (target: 8 seeds >= 4x).
+4. ``paper_run``: GPPN on 15x15 NEWS, 25k/5k/5k mazes, K=20, F=11, 30 epochs, through
+   :func:`jgppn.run.fit`, for as many epochs as the budget leaves; the full run's time is
+   extrapolated (and labelled so) when it does not fit.
+
+Results go to ``--out/<device-name>/check.json`` and ``check.md``, rewritten after every row,
+so a killed run still leaves what it measured; the paper run's ``config.json``,
+``history.jsonl`` and ``summary.json`` go to ``--out/<device-name>/paper_run/`` (checkpoints
+stay under ``--runs-dir``). Each step is skipped when the budget left is below its estimate,
+and a timer ends the process at the budget whatever it is doing. ``--dry-run`` runs every
+code path at tiny sizes on the CPU (under a minute; what the tests run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import os
+import re
+import sys
+import threading
+import time
+
+import jax
+import numpy as np
+
+from jgppn.data import build_dataset
+from jgppn.fileio import atomic_open
+from jgppn.models import PlannerConfig
+from jgppn.run import fit
+from jgppn.training import TrainConfig, prepare_data
+
+PRECISIONS = ("float32", "tf32", "bfloat16")  # highest fp32 / JAX's default / bf16 compute
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """Every size the check uses; ``PAPER`` on the device, ``DRY`` for the CPU dry run."""
+
+    maze: int
+    batch: int
+    bench_batches: int
+    eval_mazes: int
+    repeats: int
+    planners: dict
+    sweep_runs: tuple
+    sweep_batches: int
+    run: dict  # the paper run: dataset sizes, planner, epochs
+    budget_s: float
+
+
+PAPER = Sizes(
+    maze=15, batch=32, bench_batches=24, eval_mazes=512, repeats=2,
+    planners={"vin": dict(model="vin", k=20, f=5),
+              "gppn": dict(model="gppn", k=20, f=9),
+              "hypervin": dict(model="hypervin", k=20, f=3, l_h=75, l_q=300)},
+    sweep_runs=(1, 8, 64), sweep_batches=4,
+    run=dict(train=25000, valid=5000, test=5000, k=20, f=11, epochs=30, l_h=150),
+    budget_s=540.0)
+DRY = Sizes(
+    maze=7, batch=4, bench_batches=2, eval_mazes=8, repeats=1,
+    planners={"vin": dict(model="vin", k=3, f=3, l_h=4, l_q=4),
+              "gppn": dict(model="gppn", k=3, f=3, l_h=4),
+              "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2)},
+    sweep_runs=(1, 2), sweep_batches=1,
+    run=dict(train=16, valid=8, test=8, k=3, f=3, epochs=2, l_h=4),
+    budget_s=600.0)
+
+
+def device_name() -> str:
+    """A file-name form of the first device's kind, e.g. ``nvidia-h100-80gb-hbm3``."""
+    kind = jax.devices()[0].device_kind
+    return re.sub(r"[^a-z0-9]+", "-", kind.lower()).strip("-") or jax.default_backend()
+
+
+def implementations() -> tuple[str, ...]:
+    """The planner implementations this build can select (``PlannerConfig.impl``), if any."""
+    fields = {f.name: f for f in dataclasses.fields(PlannerConfig)}
+    if "impl" not in fields:
+        return (None,)
+    return ("custom", "conv")
+
+
+def precision_context(precision: str):
+    """The matmul precision of a float32 row; bfloat16 rows keep JAX's default."""
+    if precision == "float32":
+        return jax.default_matmul_precision("highest")
+    return contextlib.nullcontext()
+
+
+def peak_bytes() -> int | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+class Recorder:
+    """The check's results, written atomically to JSON and markdown after every change."""
+
+    def __init__(self, out_dir: str, header: dict):
+        self.out_dir = out_dir
+        self.data = {**header, "sections": {}, "status": "running"}
+        self.lock = threading.Lock()
+        os.makedirs(out_dir, exist_ok=True)
+        self.write()
+
+    def add(self, section: str, row: dict) -> None:
+        with self.lock:
+            self.data["sections"].setdefault(section, []).append(row)
+        self.write()
+        print(f"[{section}] " + json.dumps(row, default=str), flush=True)
+
+    def finish(self, status: str) -> None:
+        with self.lock:
+            self.data["status"] = status
+            self.data["elapsed_s"] = round(time.time() - self.data["started_unix"], 1)
+        self.write()
+
+    def write(self) -> None:
+        with self.lock:
+            text = json.dumps(self.data, indent=1, default=str)
+            with atomic_open(os.path.join(self.out_dir, "check.json"), "w") as handle:
+                handle.write(text + "\n")
+            with atomic_open(os.path.join(self.out_dir, "check.md"), "w") as handle:
+                handle.write(markdown(self.data))
+
+
+def _table(rows: list[dict]) -> str:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    def cell(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(cell(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def markdown(data: dict) -> str:
+    head = (f"# Device check: {data['device']}\n\n"
+            f"Status: {data['status']}; budget {data['budget_s']:.0f} s"
+            f"{'; dry run on CPU' if data['dry_run'] else ''}; started {data['started']}.\n")
+    parts = [head]
+    for name, rows in data["sections"].items():
+        parts.append(f"## {name}\n\n{_table(rows)}\n")
+    return "\n".join(parts)
+
+
+class Budget:
+    def __init__(self, seconds: float):
+        self.seconds, self.start = seconds, time.perf_counter()
+
+    def left(self) -> float:
+        return self.seconds - (time.perf_counter() - self.start)
+
+
+def check_environment(rec: Recorder) -> None:
+    dev = jax.devices()[0]
+    stats = dev.memory_stats() or {}
+    rec.add("environment", {
+        "jax": jax.__version__, "backend": jax.default_backend(), "devices": jax.device_count(),
+        "device_kind": dev.device_kind, "memory_gib": round(stats.get("bytes_limit", 0) / 2**30, 1),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "python": sys.version.split()[0]})
+
+
+def check_train(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> None:
+    from experiments.bench_train import bench
+
+    dataset = build_dataset(0, "news", sizes.maze, sizes.bench_batches * sizes.batch,
+                            sizes.batch, sizes.eval_mazes, progress=False)
+    data = prepare_data(dataset)
+    for name, precision, impl in train_variants(sizes):
+        label = {"model": name, "precision": precision, "impl": impl or "default"}
+        if budget.left() < reserve:
+            rec.add("train", {**label, "skipped": "budget"})
+            continue
+        extra = {"impl": impl} if impl else {}
+        dtype = "bfloat16" if precision == "bfloat16" else "float32"
+        planner = PlannerConfig(mechanism="news", dtype=dtype, **sizes.planners[name], **extra)
+        config = TrainConfig(planner=planner, batch_size=sizes.batch,
+                             eval_batch_size=sizes.batch)
+        try:
+            with precision_context(precision):
+                r = bench(config, data, sizes.bench_batches, sizes.repeats)
+        except Exception as err:  # an out-of-memory or compile failure is a result too
+            rec.add("train", {**label, "error": f"{type(err).__name__}: {err}"[:300]})
+            continue
+        peak = peak_bytes()
+        rec.add("train", {
+            **label, "k": planner.k, "f": planner.f, "l_h": planner.l_h,
+            "train_mazes_s": round(r["train"], 1), "eval_mazes_s": round(r["eval"], 1),
+            "compile_epoch_s": round(r["compile_train"], 1),
+            "compile_eval_s": round(r["compile_eval"], 1),
+            "train_tflop_s": round(r["train"] * r["flops_train"] / 1e12, 3),
+            "eval_tflop_s": round(r["eval"] * r["flops_eval"] / 1e12, 3),
+            "peak_gib": round(peak / 2**30, 2) if peak else None})
+
+
+def train_variants(sizes: Sizes) -> list[tuple[str, str, str | None]]:
+    """(model, precision, impl) rows: on the device every model at every precision, and the
+    ``lax.conv`` form once per model at the default precision; the dry run covers each
+    model, precision and implementation once (every code path, a third of the compiles)."""
+    impls = implementations()
+    if sizes is DRY:
+        rows = [("vin", "float32", impls[0]), ("gppn", "tf32", impls[0]),
+                ("hypervin", "bfloat16", impls[0])]
+        return rows + [("gppn", "tf32", impl) for impl in impls[1:]]
+    rows = []
+    for name in sizes.planners:
+        rows += [(name, precision, impls[0]) for precision in PRECISIONS]
+        rows += [(name, "tf32", impl) for impl in impls[1:]]
+    return rows
+
+
+def check_sweep(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> None:
+    from experiments.bench_sweep import prepare
+    from jgppn.sweep import run_mesh
+
+    mesh = run_mesh()
+    n_train = sizes.batch * sizes.sweep_batches
+    dataset = build_dataset(0, "news", sizes.maze, n_train, sizes.batch, sizes.batch,
+                            progress=False)
+    data = prepare_data(dataset)
+    for name in ("gppn",) if sizes is DRY else ("gppn", "vin"):
+        planner = PlannerConfig(mechanism="news", **sizes.planners[name])
+        config = TrainConfig(planner=planner, epochs=1, batch_size=sizes.batch,
+                             eval_batch_size=sizes.batch)
+        single = None
+        for runs in sizes.sweep_runs:
+            label = {"model": name, "runs": runs, "strategy": "vmap" if runs > 1 else "single"}
+            if budget.left() < reserve:
+                rec.add("sweep", {**label, "skipped": "budget"})
+                continue
+            try:
+                call, compile_s = prepare(config, data, runs, None, mesh)
+                call()
+                best = min(_seconds(call) for _ in range(max(sizes.repeats, 2)))
+            except Exception as err:
+                rec.add("sweep", {**label, "error": f"{type(err).__name__}: {err}"[:300]})
+                continue
+            rate = runs * n_train / best
+            single = rate if runs == 1 else single
+            rec.add("sweep", {**label, "mazes_s_summed": round(rate, 1),
+                              "mazes_s_per_run": round(rate / runs, 1),
+                              "summed_over_single": round(rate / single, 2) if single else None,
+                              "compile_s": round(compile_s, 1)})
+
+
+def _seconds(call) -> float:
+    tic = time.perf_counter()
+    call()
+    return time.perf_counter() - tic
+
+
+def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
+                    runs_dir: str) -> None:
+    from experiments.paper_cells import publish
+
+    s = sizes.run
+    if budget.left() < 30:
+        rec.add("paper_run", {"skipped": "budget"})
+        return
+    tic = time.perf_counter()
+    dataset = build_dataset(0, "news", sizes.maze, s["train"], s["valid"], s["test"],
+                            progress=False)
+    build_s = time.perf_counter() - tic
+    planner = PlannerConfig(model="gppn", mechanism="news", k=s["k"], f=s["f"], l_h=s["l_h"])
+    config = TrainConfig(planner=planner, epochs=s["epochs"], batch_size=sizes.batch)
+    run_dir = os.path.join(runs_dir, f"gppn-news-k{s['k']}-f{s['f']}")
+    results = os.path.join(out_dir, "paper_run")
+    walls: list[float] = []
+
+    def on_epoch(epoch, row):
+        walls.append(row["wall_seconds"])
+        publish(run_dir, results)
+        rec.add("paper_run_epochs", {"epoch": epoch, "val_opt": round(row["val_opt"], 4),
+                                     "train_loss": round(row["train_loss"], 4),
+                                     "wall_s": round(row["wall_seconds"], 1)})
+
+    def stop() -> bool:  # leave room for one more epoch and the final evaluation
+        return budget.left() < 1.3 * max(walls) + 20
+
+    tic = time.perf_counter()
+    summary = fit(config, dataset, 0, run_dir, resume=os.path.exists(
+        os.path.join(run_dir, "config.json")), progress=False, on_epoch=on_epoch, stop=stop)
+    publish(run_dir, results)
+    total = time.perf_counter() - tic
+    done = summary["epochs_done"]
+    per_epoch = float(np.mean(walls)) if walls else float("nan")
+    rec.add("paper_run", {
+        "epochs_done": done, "epochs": s["epochs"], "dataset_build_s": round(build_s, 1),
+        "compile_s": round(summary["compile_seconds"], 1), "epoch_s": round(per_epoch, 1),
+        "wall_s": round(total, 1), "best_val_opt": summary.get("best_val_opt"),
+        "test_opt": summary.get("test_opt"), "test_suc": summary.get("test_suc"),
+        "full_run_s" + ("" if done == s["epochs"] else "_extrapolated"):
+            round(total if done == s["epochs"] else
+                  summary["compile_seconds"] + s["epochs"] * per_epoch, 1)})
+
+
+def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:
+    """A timer that, after ``seconds``, marks the results as stopped and ends the process with
+    exit code 3: a step that overruns its estimate (a slow compile) cannot spend the budget."""
+
+    def hard_stop():
+        rec.finish("stopped at the budget")
+        print(f"budget of {seconds:.0f} s reached; results in {out_dir}", flush=True)
+        os._exit(3)
+
+    timer = threading.Timer(seconds, hard_stop)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.gpu_check",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--budget-s", type=float, default=None,
+                        help="stop on its own within this many seconds (default 540; dry 600)")
+    parser.add_argument("--out", default="results_gpu", help="results folder")
+    parser.add_argument("--runs-dir", default="/tmp/jgppn-gpu-check-runs",
+                        help="where the paper run keeps its checkpoints")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="every code path at tiny sizes on the CPU")
+    parser.add_argument("--skip", default="", help="comma list of sections to leave out")
+    args = parser.parse_args(argv)
+    sizes = DRY if args.dry_run else PAPER
+    budget_s = sizes.budget_s if args.budget_s is None else args.budget_s
+    if budget_s <= 0:
+        parser.error(f"--budget-s must be positive, got {budget_s}")
+    skip = {s for s in args.skip.split(",") if s}
+    unknown = skip - {"train", "sweep", "paper_run"}
+    if unknown:
+        parser.error(f"--skip: unknown sections {sorted(unknown)} (train, sweep, paper_run)")
+    if not args.dry_run and jax.default_backend() == "cpu":
+        print("note: no accelerator found; measuring the CPU at the paper's sizes",
+              file=sys.stderr)
+    name = "cpu-dry-run" if args.dry_run else device_name()
+    out_dir = os.path.join(args.out, name)
+    rec = Recorder(out_dir, {"device": name, "dry_run": args.dry_run, "budget_s": budget_s,
+                             "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+                             "started_unix": time.time()})
+    budget = Budget(budget_s)
+
+    timer = start_hard_stop(rec, budget_s, out_dir)
+    check_environment(rec)
+    # Each step's share: the bench rows stop at 40 % of the budget, the sweep at 60 %, and the
+    # paper run takes the rest (a row starts only while its share is not spent).
+    if "train" not in skip:
+        check_train(rec, sizes, budget, reserve=0.6 * budget_s)
+    if "sweep" not in skip:
+        check_sweep(rec, sizes, budget, reserve=0.4 * budget_s)
+    if "paper_run" not in skip:
+        check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name))
+    timer.cancel()
+    rec.finish("finished")
+    print(markdown(rec.data))
+    print(f"results: {out_dir}/check.json, check.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

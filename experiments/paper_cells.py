@@ -1,0 +1,169 @@
+"""Paper-scale cells: single training runs at exactly the paper's 2D settings.
+
+    python -m experiments.paper_cells --list
+    python -m experiments.paper_cells --cells gppn-news-k20-f11 [--runs-dir runs/paper-cells]
+    python -m experiments.paper_cells --next          # the first cell not finished yet
+
+Every cell is 15x15 mazes, 25k/5k/5k (dataset seed 0 unless the cell says otherwise),
+l_h 150, l_q 600, batch 32, RMSprop at the original's settings (lr 1e-3 unless the cell
+says otherwise, decay 0.99, eps 1e-6, gradient norm 40), at the (K, F) the cell names; the
+epoch budget is the cell's. Each cell is one ``experiments.train`` run directory under
+``--runs-dir`` (checkpoints, resumable: rerun the same command after an interruption). After
+every epoch its ``config.json`` and ``history.jsonl`` are copied to
+``results_cpu/paper-cells/<cell>/`` and, once it finishes, its ``summary.json``, so a
+session can commit each finished cell and a later one continues the list.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+
+from jgppn.data import build_dataset, load_dataset, save_dataset
+from jgppn.models import PlannerConfig
+from jgppn.run import fit
+from jgppn.training import HParams, TrainConfig
+
+SIZE, TRAIN, VALID, TEST = 15, 25000, 5000, 5000
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One paper-scale run: the model, kernel, (K, F), epoch budget and what differs."""
+
+    model: str
+    mechanism: str
+    k: int
+    f: int
+    epochs: int
+    why: str
+    lr: float = 1e-3
+    seed: int = 0
+    data_seed: int = 0
+    l_h: int = 150
+    l_q: int = 600
+
+    @property
+    def name(self) -> str:
+        name = f"{self.model}-{self.mechanism}-k{self.k}-f{self.f}"
+        if self.lr != 1e-3:
+            name += f"-lr{self.lr:g}"
+        if self.seed:
+            name += f"-seed{self.seed}"
+        if self.data_seed:
+            name += f"-data{self.data_seed}"
+        if (self.l_h, self.l_q) != (150, 600):
+            name += f"-lh{self.l_h}-lq{self.l_q}"
+        return name
+
+    def train_config(self) -> TrainConfig:
+        planner = PlannerConfig(model=self.model, mechanism=self.mechanism, k=self.k,
+                                f=self.f, l_h=self.l_h, l_q=self.l_q)
+        return TrainConfig(planner=planner, epochs=self.epochs, batch_size=32,
+                           optimizer="rmsprop")
+
+    def hparams(self) -> HParams:
+        return HParams(learning_rate=self.lr)
+
+
+# Most important first (the paper-scale issue's order): Table 6's GPPN at its best (K, F) per
+# kernel, VIN's best NEWS cell for the paper's 30 epochs and its seeds, Table 8's learning
+# rates, VIN's K at F=5, then Hyper-VIN (Table 9's halved sizes) and the rest of Table 6.
+CELLS = (
+    Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
+    Cell("vin", "news", 20, 5, 30, "Table 3/6 VIN NEWS at the paper's best (K, F)"),
+    Cell("gppn", "moore", 30, 7, 8, "Table 6 GPPN Moore at the paper's best (K, F)"),
+    Cell("gppn", "diffdrive", 30, 9, 8, "Table 6 GPPN DiffDrive at the paper's best (K, F)"),
+    Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 1", seed=1),
+    Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 2", seed=2),
+    Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 5e-3", lr=5e-3),
+    Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 1e-2", lr=1e-2),
+    Cell("vin", "news", 5, 5, 30, "Table 2 VIN K=5 at F=5"),
+    Cell("vin", "news", 10, 5, 30, "Table 2 VIN K=10 at F=5"),
+    Cell("hypervin", "news", 20, 3, 30, "Table 9 Hyper-VIN (l_h 75, l_q 300, F 3)",
+         l_h=75, l_q=300),
+    Cell("vin", "moore", 30, 5, 30, "Table 6 VIN Moore at the paper's best (K, F)"),
+    Cell("vin", "diffdrive", 30, 3, 30, "Table 6 VIN DiffDrive at the paper's best (K, F)"),
+)
+CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
+assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
+
+
+def dataset_for(cell: Cell, data_dir: str, progress: bool):
+    name = f"{cell.mechanism}_{SIZE}x{SIZE}_{TRAIN}_{VALID}_{TEST}_seed{cell.data_seed}.npz"
+    path = os.path.abspath(os.path.join(data_dir, name))
+    if os.path.exists(path):
+        return load_dataset(path, mechanism=cell.mechanism, size=SIZE), path
+    dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, TRAIN, VALID, TEST,
+                            progress=progress)
+    save_dataset(dataset, path)
+    return dataset, path
+
+
+def publish(run_dir: str, results_dir: str) -> None:
+    """Copy a run's config, history and (once written) summary to the results folder."""
+    os.makedirs(results_dir, exist_ok=True)
+    for name in ("config.json", "history.jsonl", "summary.json"):
+        src = os.path.join(run_dir, name)
+        if os.path.exists(src):
+            tmp = os.path.join(results_dir, f".{name}.tmp")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, os.path.join(results_dir, name))
+
+
+def is_finished(cell: Cell, results_root: str) -> bool:
+    return os.path.exists(os.path.join(results_root, cell.name, "summary.json"))
+
+
+def run_cell(cell: Cell, runs_dir: str, results_root: str, data_dir: str,
+             progress: bool = True) -> dict:
+    dataset, path = dataset_for(cell, data_dir, progress)
+    run_dir = os.path.join(runs_dir, cell.name)
+    results_dir = os.path.join(results_root, cell.name)
+    resume = os.path.exists(os.path.join(run_dir, "config.json"))
+    summary = fit(cell.train_config(), dataset, cell.seed, run_dir, cell.hparams(),
+                  resume=resume, progress=progress, data_path=path,
+                  on_epoch=lambda epoch, row: publish(run_dir, results_dir))
+    publish(run_dir, results_dir)
+    return summary
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.paper_cells",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--cells", help="comma-separated cell names (see --list)")
+    parser.add_argument("--next", action="store_true", help="the first unfinished cell")
+    parser.add_argument("--list", action="store_true", help="list the cells and stop")
+    parser.add_argument("--runs-dir", default="runs/paper-cells")
+    parser.add_argument("--results", default="results_cpu/paper-cells")
+    parser.add_argument("--data-dir", default="data")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if args.list:
+        for cell in CELLS:
+            done = "done" if is_finished(cell, args.results) else "todo"
+            print(f"{done}  {cell.name:34s} {cell.epochs:3d} epochs  {cell.why}")
+        return 0
+    if args.next:
+        todo = [c for c in CELLS if not is_finished(c, args.results)]
+        cells = todo[:1]
+    elif args.cells:
+        unknown = [n for n in args.cells.split(",") if n not in CELLS_BY_NAME]
+        if unknown:
+            print(f"error: unknown cells {unknown}; see --list", file=sys.stderr)
+            return 2
+        cells = [CELLS_BY_NAME[n] for n in args.cells.split(",")]
+    else:
+        parser.error("give --cells, --next or --list")
+    for cell in cells:
+        summary = run_cell(cell, args.runs_dir, args.results, args.data_dir, not args.quiet)
+        print(json.dumps({"cell": cell.name, **summary}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

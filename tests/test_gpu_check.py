@@ -1,0 +1,104 @@
+"""The prepared device check: its dry run covers every code path, its budget is kept, and a
+run killed at the budget leaves what it measured."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import pytest
+
+from experiments import gpu_check
+
+
+@pytest.fixture(scope="module")
+def dry_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gpu_check")
+    code = gpu_check.main(["--dry-run", "--out", str(out / "results"),
+                           "--runs-dir", str(out / "runs")])
+    return code, out / "results" / "cpu-dry-run"
+
+
+def test_dry_run_measures_every_section(dry_run):
+    code, out_dir = dry_run
+    assert code == 0
+    data = json.loads((out_dir / "check.json").read_text())
+    assert data["status"] == "finished" and data["dry_run"] is True
+    sections = data["sections"]
+    assert sections["environment"][0]["backend"] == jax.default_backend()
+    rows = sections["train"]
+    expected = gpu_check.train_variants(gpu_check.DRY)
+    assert [(r["model"], r["precision"]) for r in rows] == [(m, p) for m, p, _ in expected]
+    for row in rows:  # every row measured: no skip, no error, positive rates
+        assert "skipped" not in row and "error" not in row, row
+        assert row["train_mazes_s"] > 0 and row["eval_mazes_s"] > 0
+    assert {r["model"] for r in rows} == {"vin", "gppn", "hypervin"}
+    assert {r["precision"] for r in rows} == set(gpu_check.PRECISIONS)
+    sweep = sections["sweep"]
+    assert [r["runs"] for r in sweep] == list(gpu_check.DRY.sweep_runs)
+    assert sweep[0]["summed_over_single"] == 1.0
+    assert all(r["mazes_s_summed"] > 0 for r in sweep)
+    run = sections["paper_run"][0]
+    assert run["epochs_done"] == run["epochs"] == gpu_check.DRY.run["epochs"]
+    assert 0 <= run["test_opt"] <= 1 and "full_run_s" in run
+    assert len(sections["paper_run_epochs"]) == run["epochs"]
+    # the paper run's files, as experiments.train writes them, without checkpoints
+    files = sorted(os.listdir(out_dir / "paper_run"))
+    assert files == ["config.json", "history.jsonl", "summary.json"]
+    history = (out_dir / "paper_run" / "history.jsonl").read_text().splitlines()
+    assert len(history) == run["epochs"]
+    text = (out_dir / "check.md").read_text()
+    assert "## train" in text and "## sweep" in text and "## paper_run" in text
+
+
+def test_rows_are_skipped_once_the_budget_is_spent(tmp_path):
+    rec = gpu_check.Recorder(str(tmp_path), {"device": "x", "dry_run": True, "budget_s": 1.0,
+                                             "started": "now", "started_unix": 0.0})
+    spent = gpu_check.Budget(0.0)
+    gpu_check.check_train(rec, gpu_check.DRY, spent, reserve=0.0)
+    gpu_check.check_sweep(rec, gpu_check.DRY, spent, reserve=0.0)
+    gpu_check.check_paper_run(rec, gpu_check.DRY, spent, str(tmp_path), str(tmp_path / "r"))
+    data = json.loads((tmp_path / "check.json").read_text())
+    rows = [r for name in ("train", "sweep", "paper_run") for r in data["sections"][name]]
+    assert rows and all(r.get("skipped") == "budget" for r in rows)
+    assert len(data["sections"]["train"]) == len(gpu_check.train_variants(gpu_check.DRY))
+
+
+def test_hard_stop_keeps_what_was_measured(tmp_path):
+    """A step that overruns: the timer marks the results and ends the process (exit 3)."""
+    script = (
+        "import time\n"
+        "from experiments import gpu_check\n"
+        f"rec = gpu_check.Recorder({str(tmp_path)!r}, {{'device': 'x', 'dry_run': True,\n"
+        "    'budget_s': 0.5, 'started': 'now', 'started_unix': time.time()})\n"
+        "rec.add('train', {'model': 'vin', 'train_mazes_s': 1.0})\n"
+        "gpu_check.start_hard_stop(rec, 0.5, str(rec.out_dir))\n"
+        "time.sleep(30)\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": root, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, timeout=60,
+                          capture_output=True, text=True)
+    assert proc.returncode == 3, proc.stderr
+    data = json.loads((tmp_path / "check.json").read_text())
+    assert data["status"] == "stopped at the budget"
+    assert data["sections"]["train"] == [{"model": "vin", "train_mazes_s": 1.0}]
+
+
+def test_device_name_is_a_file_name(monkeypatch):
+    class Device:
+        device_kind = "NVIDIA H100 80GB HBM3"
+
+    monkeypatch.setattr(jax, "devices", lambda: [Device()])
+    assert gpu_check.device_name() == "nvidia-h100-80gb-hbm3"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--dry-run", "--budget-s", "0"], "--budget-s must be positive"),
+    (["--dry-run", "--skip", "bogus"], "unknown sections"),
+])
+def test_bad_arguments_name_the_value(argv, message, capsys):
+    with pytest.raises(SystemExit) as err:
+        gpu_check.main(argv)
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
