@@ -1,69 +1,119 @@
-"""The main job on a small built-in default: build a small 15x15 NEWS dataset, print its
-statistics and a maze, train VIN and GPPN for a few epochs, and compare them with the value
-iteration baseline.
+"""The main job on its built-in default: the paper's point in about three CPU minutes.
 
-    python -m experiments.demo [--train 500] [--epochs 2] [--k 10] [--out runs/demo]
+    python -m experiments.demo [--epochs 6] [--train 4000] [--out runs/demo]
 
-At the paper's settings (25k mazes, 30 epochs) use ``experiments.train`` on a GPU.
+Builds 9x9 NEWS mazes (4k/500/500), trains VIN (K=10, F=5) and GPPN (K=10, F=7) with
+l_h 32 / l_q 64 for a few epochs with the original's optimizer, prints their test %Opt /
+%Suc beside value iteration with the same K, and writes one picture: the maze of the test
+split with the longest shortest path, its optimal policy, each planner's policy with the
+states it does not solve optimally in red, and both learning curves. At this scale GPPN
+learns faster and ends well above VIN, as in the paper's Tables 3 and 6 (whose own runs are
+15x15, 25k mazes, l_h 150, 30 epochs: ``experiments.paper_cells``). Rerunning resumes the
+runs in ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jgppn.data import build_dataset, save_dataset
-from jgppn.data import main as data_main
+from jgppn.fileio import read_jsonl
 from jgppn.metrics import policy_metrics
-from jgppn.models import PlannerConfig
-from jgppn.planning import value_iteration_actions
-from jgppn.run import fit
-from jgppn.training import HParams, TrainConfig
+from jgppn.models import PlannerConfig, make_planner
+from jgppn.notebook import longest_path_maze
+from jgppn.planning import optimal_actions, value_iteration_actions
+from jgppn.run import fit, load_run, restore_best_params
+from jgppn.training import TrainConfig, split_arrays
+
+PLANNERS = {"vin": dict(k=10, f=5), "gppn": dict(k=10, f=7)}  # the cpu preset's best
+
+
+def greedy_actions(config: PlannerConfig, params, mazes, goal_maps):
+    """int32 [N, O, S, S]: the argmax action of the planner's logits at every state."""
+    logits = make_planner(config).apply({"params": params}, jnp.asarray(mazes),
+                                        jnp.asarray(goal_maps))
+    return jnp.argmax(logits, axis=1).astype(jnp.int32)
+
+
+def draw(path, mechanism, maze, goal_map, optimal, policies, curves):
+    """One PNG: optimal policy, each planner's policy with its mistakes, learning curves."""
+    import matplotlib.pyplot as plt  # headless, matplotlib falls back to Agg by itself
+
+    from jgppn import plot
+
+    fig, axes = plt.subplots(1, 2 + len(policies), figsize=(4.2 * (2 + len(policies)), 4.2))
+    plot.draw_policy(maze, optimal, mechanism, goal=goal_map, ax=axes[0],
+                     title="optimal policy")
+    for ax, (name, actions) in zip(axes[1:], policies.items(), strict=False):
+        plot.draw_policy_errors(maze, goal_map, actions, mechanism, ax=ax, title=name)
+    plot.plot_learning_curves(list(curves.values()), labels=list(curves), ax=axes[-1],
+                              title="learning curves")
+    fig.tight_layout()
+    plot.save(fig, path)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mechanism", default="news")
-    parser.add_argument("--size", type=int, default=15)
-    parser.add_argument("--train", type=int, default=500, help="training mazes")
-    parser.add_argument("--epochs", type=int, default=2)
-    parser.add_argument("--k", type=int, default=10)
+    parser.add_argument("--size", type=int, default=9)
+    parser.add_argument("--train", type=int, default=4000, help="training mazes")
+    parser.add_argument("--epochs", type=int, default=6)
     parser.add_argument("--out", default=os.path.join("runs", "demo"))
     args = parser.parse_args(argv)
-
-    data_path = os.path.join(args.out, "data.npz")
-    dataset = build_dataset(0, args.mechanism, args.size, args.train, args.train // 5,
-                            args.train // 5)
+    start = time.perf_counter()
+    mech, size = args.mechanism, args.size
+    data_path = os.path.abspath(os.path.join(args.out, f"data_{mech}_{size}_{args.train}.npz"))
+    held_out = max(args.train // 8, 1)
+    dataset = build_dataset(0, mech, size, args.train, held_out, held_out, progress=False)
     save_dataset(dataset, data_path)
-    print(f"built {data_path} in {dataset.meta['build_seconds']:.1f} s")
-    data_main(["info", data_path])
+    print(f"{size}x{size} {mech} mazes: {len(dataset.train)} train / {len(dataset.valid)} "
+          f"valid / {len(dataset.test)} test, built in {dataset.meta['build_seconds']:.1f} s")
 
     test = dataset.test
-    vi = value_iteration_actions(args.mechanism, test.mazes, test.goal_maps, args.k)
-    vi_metrics = policy_metrics(args.mechanism, test.mazes, test.goal_maps, vi)
-    rows = [("value iteration", f"K={args.k}", 0, float(np.mean(vi_metrics.optimal)),
+    k = PLANNERS["gppn"]["k"]
+    vi = value_iteration_actions(mech, test.mazes, test.goal_maps, k)
+    vi_metrics = policy_metrics(mech, test.mazes, test.goal_maps, vi)
+    rows = [("value iteration", f"K={k}", "-", float(np.mean(vi_metrics.optimal)),
              float(np.mean(vi_metrics.success)), "-")]
-    for model, f in (("vin", 5), ("gppn", 9)):
-        config = TrainConfig(PlannerConfig(model=model, mechanism=args.mechanism, k=args.k,
-                                           f=f), epochs=args.epochs)
+    index = longest_path_maze(mech, test.mazes, test.goal_maps)
+    maze, goal_map = test.mazes[index], test.goal_maps[index]
+    policies, curves = {}, {}
+    sample = split_arrays(mech, test)
+    for model, kf in PLANNERS.items():
+        planner = PlannerConfig(model=model, mechanism=mech, l_h=32, l_q=64, **kf)
+        config = TrainConfig(planner, epochs=args.epochs)
         run_dir = os.path.join(args.out, model)
-        print(f"\ntraining {model.upper()} K={args.k} F={f} for {args.epochs} epochs "
-              f"on {len(dataset.train)} mazes -> {run_dir}")
-        summary = fit(config, dataset, seed=0, run_dir=run_dir, hparams=HParams(),
-                      resume=True, data_path=os.path.abspath(data_path))
-        rows.append((model.upper(), f"K={args.k} F={f}", summary["num_params"],
+        print(f"\n{model.upper()} K={kf['k']} F={kf['f']}, {args.epochs} epochs -> {run_dir}")
+        summary = fit(config, dataset, seed=0, run_dir=run_dir, resume=True,
+                      data_path=data_path)
+        rows.append((model.upper(), f"K={kf['k']} F={kf['f']}", f"{summary['num_params']:,}",
                      summary["test_opt"], summary["test_suc"],
                      f"{summary['train_mazes_per_second']:.0f}"))
+        record, _ = load_run(run_dir)
+        params, _ = restore_best_params(run_dir, config, record, sample)
+        policies[f"{model.upper()} policy"] = np.asarray(
+            greedy_actions(planner, params, maze[None], goal_map[None])[0])
+        curves[model.upper()] = [r["val_opt"] for r in
+                                 read_jsonl(os.path.join(run_dir, "history.jsonl"))]
+
+    optimal = np.asarray(optimal_actions(jax.random.key(0), mech, maze[None],
+                                         goal_map[None])[0])
+    png = os.path.abspath(os.path.join(args.out, "demo.png"))
+    draw(png, mech, maze, goal_map, optimal, policies, curves)
 
     print(f"\ntest split ({len(test)} mazes), {jax.devices()[0].platform}:")
     print("| planner | setting | params | %Opt | %Suc | train mazes/s |")
     print("|---|---|---:|---:|---:|---:|")
     for name, setting, params, opt, suc, speed in rows:
-        print(f"| {name} | {setting} | {params:,} | {100 * opt:.1f} | {100 * suc:.1f} | "
-              f"{speed} |")
+        print(f"| {name} | {setting} | {params} | {100 * opt:.1f} | {100 * suc:.1f} | {speed} |")
+    print(f"\npicture: {png}")
+    print(f"total {time.perf_counter() - start:.0f} s")
     return 0
 
 

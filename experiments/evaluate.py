@@ -15,7 +15,8 @@ from jgppn.training import jit_evaluate, split_arrays
 
 
 def evaluate_run(run_dir: str, data: str | None = None, splits=("train", "valid", "test")):
-    """{split: {"loss", "opt", "suc"}} of the run's best-by-validation model."""
+    """{split: {"loss", "opt", "suc", "spl", "mazes"}} of the run's best-by-validation
+    model (fractions; SPL as :mod:`jgppn.metrics` defines it)."""
     record, config = load_run(run_dir)
     path = data or record.get("data")
     if not path:
@@ -29,9 +30,21 @@ def evaluate_run(run_dir: str, data: str | None = None, splits=("train", "valid"
             continue
         if params is None:
             params, results["best_epoch"] = restore_best_params(run_dir, config, record, split)
-        loss, opt, suc = (float(v) for v in jit_evaluate(config, params, split))
-        results[name] = {"loss": loss, "opt": opt, "suc": suc, "mazes": len(dataset.split(name))}
+        results[name] = split_result(config, params, split)
     return results
+
+
+def split_result(config, params, split) -> dict:
+    """``{"loss", "opt", "suc", "spl", "mazes"}`` of ``params`` on one split's arrays."""
+    loss, opt, suc, spl = (float(v) for v in jit_evaluate(config, params, split))
+    return {"loss": loss, "opt": opt, "suc": suc, "spl": spl,
+            "mazes": int(split.mazes.shape[0])}
+
+
+def split_line(name: str, r: dict) -> str:
+    """The printed line of one split's :func:`split_result` (%Opt, %Suc and SPL x 100)."""
+    return (f"{name:5s}  %Opt {100 * r['opt']:6.2f}  %Suc {100 * r['suc']:6.2f}  "
+            f"SPL {100 * r['spl']:6.2f}  loss {r['loss']:.4f}  ({r['mazes']} mazes)")
 
 
 def main(argv=None) -> int:
@@ -48,9 +61,7 @@ def main(argv=None) -> int:
         return 2
     for name in args.splits.split(","):
         if name in results:
-            r = results[name]
-            print(f"{name:5s}  %Opt {100 * r['opt']:6.2f}  %Suc {100 * r['suc']:6.2f}  "
-                  f"loss {r['loss']:.4f}  ({r['mazes']} mazes)")
+            print(split_line(name, results[name]))
     print(json.dumps(results))
     return 0
 

@@ -69,7 +69,8 @@ def run(plan, preset, sweep_root, **kwargs):
         rows.append({"model": "vi", "mechanism": mechanism, "k": plan.settings["k"],
                      "f": None, "seed": None, "diverged": False, "spec": "value-iteration",
                      "test_opt": float(jnp.mean(m.optimal)),
-                     "test_suc": float(jnp.mean(m.success)), "best_val_opt": None})
+                     "test_suc": float(jnp.mean(m.success)),
+                     "test_spl": float(jnp.mean(m.spl)), "best_val_opt": None})
     return rp.Outcome(outcome.preset, tuple(rows), outcome.histories, outcome.groups_run,
                       outcome.groups_skipped)
 
@@ -84,14 +85,15 @@ def render(outcome, plan, tables):
         lines.append([rp.MECHANISM_NAMES[e["mechanism"]], names[e["model"]], e["runs"],
                       e["diverged"], rp.fmt_stat(e["test_opt"]),
                       rp.pm(p.get("opt_mean"), p.get("opt_std")), rp.fmt_stat(e["test_suc"]),
-                      rp.pm(p.get("suc_mean"), p.get("suc_std"))])
+                      rp.pm(p.get("suc_mean"), p.get("suc_std")), rp.fmt_stat(e["test_spl"])])
         cells.append({"mechanism": e["mechanism"], "model": e["model"], "opt": e["test_opt"],
+                      "spl": e["test_spl"],
                       "suc": e["test_suc"], "paper_opt": p.get("opt_mean"),
                       "paper_opt_std": p.get("opt_std"), "paper_suc": p.get("suc_mean"),
                       "paper_suc_std": p.get("suc_std")})
     body = ("Test split, mean ± std over seeds (paper: 7 runs).\n\n" + rp.markdown_table(
         ["mechanism", "model", "runs", "diverged", "%Opt", "paper %Opt", "%Suc",
-         "paper %Suc"], lines))
+         "paper %Suc", "SPL x100"], lines))
     text = rp.document("Table 9: Hyper-VIN and value iteration", outcome.preset, plan.note,
                        body, outcome=outcome)
     return rp.Rendered(text, cells)

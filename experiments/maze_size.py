@@ -71,11 +71,12 @@ def render(outcome, plan, tables):
                 lines.append([rp.MECHANISM_NAMES[mechanism], rp.MODEL_NAMES[model],
                               f"{size}x{size}", f"{paper_m[role]}x{paper_m[role]}", e["k"],
                               e["f"], rp.fmt_stat(e["test_opt"]), rp.fmt(p_opt),
-                              rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc)])
+                              rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc),
+                              rp.fmt_stat(e["test_spl"])])
                 cells.append({"mechanism": mechanism, "model": model, "m": size,
                               "paper_m": paper_m[role], "K": e["k"], "F": e["f"],
                               "opt": e["test_opt"], "suc": e["test_suc"], "paper_opt": p_opt,
-                              "paper_suc": p_suc})
+                              "paper_suc": p_suc, "spl": e["test_spl"]})
                 runs = [r for r in rows if r["spec"] == e["spec"] and r["k"] == e["k"]]
                 curves.append((f"{rp.MODEL_NAMES[model]} {size}x{size} K={e['k']}",
                                rp.runs_curve(outcome, runs)))
@@ -85,7 +86,7 @@ def render(outcome, plan, tables):
     body = ("Test split, mean ± std over seeds; for the large mazes the K with the best "
             "validation %Opt.\n\n" + rp.markdown_table(
                 ["mechanism", "model", "maze", "paper maze", "K", "F", "%Opt", "paper %Opt",
-                 "%Suc", "paper %Suc"], lines))
+                 "%Suc", "paper %Suc", "SPL x100"], lines))
     text = rp.document("Table 7: varying maze size", outcome.preset, plan.note, body,
                        ["curves.png"], outcome)
     return rp.Rendered(text, cells, {"curves.png": fig})

@@ -74,7 +74,8 @@ def run(plan, preset, sweep_root, **kwargs):
                     continue
                 path = os.path.join(gdir, f"generalisation-{m}x{m}-k{k}.json")
                 if m == group.size:  # the runs' own test split, as the sweep measured it
-                    results = [{"test_opt": r["test_opt"], "test_suc": r["test_suc"]}
+                    results = [{"test_opt": r["test_opt"], "test_suc": r["test_suc"],
+                                "test_spl": r.get("test_spl")}
                                for r in outcome.rows if r["spec"] == key]
                 elif os.path.exists(path):
                     results = read_json(path)
@@ -92,8 +93,9 @@ def run(plan, preset, sweep_root, **kwargs):
                     results = []
                     for i in range(len(spec.runs())):
                         one = jax.tree.map(lambda x, i=i: x[i], params)
-                        _, opt, suc = jit_evaluate(config, one, test)
-                        results.append({"test_opt": float(opt), "test_suc": float(suc)})
+                        _, opt, suc, spl = jit_evaluate(config, one, test)
+                        results.append({"test_opt": float(opt), "test_suc": float(suc),
+                                        "test_spl": float(spl)})
                     write_json(path, results)
                 for i, r in enumerate(results):
                     rows.append({"spec": "generalisation", "model": group.model,
@@ -106,7 +108,8 @@ def run(plan, preset, sweep_root, **kwargs):
 
 def render(outcome, plan, tables):
     rows = [r for r in outcome.rows if r["spec"] == "generalisation"]
-    entries = rp.aggregate(rows, ("model", "test_m", "mode", "k_test"), ("test_opt", "test_suc"))
+    entries = rp.aggregate(rows, ("model", "test_m", "mode", "k_test"),
+                           ("test_opt", "test_suc", "test_spl"))
     plt = rp.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     lines, cells = [], []
@@ -123,10 +126,11 @@ def render(outcome, plan, tables):
         for e in mine:
             lines.append([rp.MODEL_NAMES[model], f"{train_m}x{train_m}",
                           f"{e['test_m']}x{e['test_m']}", e["mode"], e["k_test"],
-                          rp.fmt_stat(e["test_opt"]), rp.fmt_stat(e["test_suc"])])
+                          rp.fmt_stat(e["test_opt"]), rp.fmt_stat(e["test_suc"]),
+                          rp.fmt_stat(e["test_spl"])])
             cells.append({"model": model, "train_m": train_m, "test_m": e["test_m"],
                           "mode": e["mode"], "K": e["k_test"], "opt": e["test_opt"],
-                          "suc": e["test_suc"]})
+                          "suc": e["test_suc"], "spl": e["test_spl"]})
     for ax, name in zip(axes, ("%Opt", "%Suc"), strict=True):
         ax.set_xlabel("test maze size m")
         ax.set_ylabel(f"test {name}")
@@ -140,7 +144,8 @@ def render(outcome, plan, tables):
     body = ("Trained once per model; tested with K as trained (fixed) and with K scaled by "
             "the size ratio. Mean ± std over seeds. No paper value: the paper does not test "
             "across sizes.\n\n" + rp.markdown_table(
-                ["model", "trained on", "tested on", "K", "K value", "%Opt", "%Suc"], lines))
+                ["model", "trained on", "tested on", "K", "K value", "%Opt", "%Suc",
+                 "SPL x100"], lines))
     text = rp.document("Size generalisation (beyond the paper)", outcome.preset, plan.note,
                        body, ["generalisation.png"], outcome)
     return rp.Rendered(text, cells, {"generalisation.png": fig})

@@ -56,18 +56,20 @@ def render(outcome, plan, tables):
                 p_suc = rp.paper_value(tables, "table:2d-varying-train-size", "suc", **match)
                 lines.append([rp.MECHANISM_NAMES[mechanism], rp.MODEL_NAMES[model], n,
                               paper_n.get(n), rp.fmt_stat(e["test_opt"]), rp.fmt(p_opt),
-                              rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc)])
+                              rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc),
+                              rp.fmt_stat(e["test_spl"])])
                 cells.append({"mechanism": mechanism, "model": model, "N": n,
                               "paper_N": paper_n.get(n), "opt": e["test_opt"],
-                              "suc": e["test_suc"], "paper_opt": p_opt, "paper_suc": p_suc})
+                              "suc": e["test_suc"], "paper_opt": p_opt, "paper_suc": p_suc,
+                              "spl": e["test_spl"]})
                 rows = [r for r in outcome.rows if r["spec"] == e["spec"]]
                 curves.append((f"{rp.MODEL_NAMES[model]} N={n}", rp.runs_curve(outcome, rows)))
         panels.append((rp.MECHANISM_NAMES[mechanism], curves))
     fig = rp.curves_figure(panels, title=f"Validation %Opt per training-set size "
                                          f"({outcome.preset} preset)")
     body = ("Test split, mean ± std over seeds.\n\n" + rp.markdown_table(
-        ["mechanism", "model", "N", "paper N", "%Opt", "paper %Opt", "%Suc", "paper %Suc"],
-        lines))
+        ["mechanism", "model", "N", "paper N", "%Opt", "paper %Opt", "%Suc", "paper %Suc",
+         "SPL x100"], lines))
     text = rp.document("Table 4: varying dataset size", outcome.preset, plan.note, body,
                        ["curves.png"], outcome)
     return rp.Rendered(text, cells, {"curves.png": fig})

@@ -1,5 +1,8 @@
 """Table 1 (table:2d-varying-f): test %Opt / %Suc per kernel size F at the best K for each F.
 
+SPL (x100, :mod:`jgppn.metrics`; the paper has none) beside them: ``--`` for runs cached
+before SPL was recorded.
+
     python -m experiments.varying_f --preset smoke|cpu|paper [--out results]
 
 Reads the K x F sweep of ``experiments.varying_k_f`` (trained once, shared): for every model,
@@ -31,12 +34,13 @@ def best_per(outcome, plan, tables, varied: str, table: str, other: str):
         p_suc = rp.paper_value(tables, table, "suc", **match)
         lines.append([rp.MECHANISM_NAMES[e["mechanism"]], rp.MODEL_NAMES[e["model"]],
                       e[varied], e[other], rp.fmt_stat(e["test_opt"]), rp.fmt(p_opt),
-                      rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc), e["runs"], e["diverged"]])
+                      rp.fmt_stat(e["test_suc"]), rp.fmt(p_suc), rp.fmt_stat(e["test_spl"]),
+                      e["runs"], e["diverged"]])
         cells.append({"mechanism": e["mechanism"], "model": e["model"], key: e[varied],
                       other.upper(): e[other], "opt": e["test_opt"], "suc": e["test_suc"],
-                      "paper_opt": p_opt, "paper_suc": p_suc})
+                      "paper_opt": p_opt, "paper_suc": p_suc, "spl": e["test_spl"]})
     header = ["mechanism", "model", key, f"best {other.upper()} (by val)", "%Opt",
-              "paper %Opt", "%Suc", "paper %Suc", "runs", "diverged"]
+              "paper %Opt", "%Suc", "paper %Suc", "SPL x100", "runs", "diverged"]
     return rp.markdown_table(header, lines), cells
 
 

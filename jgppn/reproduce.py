@@ -249,9 +249,13 @@ def mean_std(values: Iterable[float]) -> dict:
 
 
 def aggregate(rows: Iterable[dict], keys: Sequence[str],
-              metrics: Sequence[str] = ("test_opt", "test_suc", "best_val_opt")) -> list[dict]:
+              metrics: Sequence[str] = ("test_opt", "test_suc", "best_val_opt", "test_spl"),
+              ) -> list[dict]:
     """One entry per distinct ``keys`` value: each metric's mean ± std over the runs that did
-    not diverge (as percentages), run and divergence counts. Order of first appearance."""
+    not diverge (as percentages), run and divergence counts. Order of first appearance.
+
+    A run without a metric (rows cached before SPL existed have no ``test_spl``) is left out
+    of that metric's statistics; with none, its mean is None and its cells print ``--``."""
     groups: dict[tuple, list[dict]] = {}
     for row in rows:
         groups.setdefault(tuple(row[k] for k in keys), []).append(row)

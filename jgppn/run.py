@@ -5,9 +5,10 @@ that it can show progress, append ``history.jsonl`` and save an orbax checkpoint
 epoch, and resume a killed run to the same result. A run directory holds:
 
 - ``config.json``: the training configuration, hyperparameters, seed and data path;
-- ``history.jsonl``: one line per finished epoch;
+- ``history.jsonl``: one line per finished epoch (``train_spl`` / ``val_spl`` only in rows
+  written since SPL was added; older rows load and resume without them);
 - ``checkpoints/``: orbax checkpoints of the whole training state (the last two epochs);
-- ``summary.json``: best epoch, validation / test %Opt and %Suc of the selected model,
+- ``summary.json``: best epoch, validation / test %Opt, %Suc and SPL of the selected model,
   parameter count, training mazes/s and compile seconds (written at the end).
 """
 

@@ -99,12 +99,15 @@ from jgppn.training import (
 AXIS = "runs"
 # Per-run outputs that the summary averages over seeds.
 SUMMARY_METRICS = ("best_val_opt", "best_val_suc", "test_opt", "test_suc", "final_train_opt",
-                   "final_val_opt", "best_epoch")
+                   "final_val_opt", "best_epoch", "best_val_spl", "test_spl")
 REACH_KEYS = tuple(f"epochs_to_{int(t * 100)}" for t in THRESHOLDS)
 CONFIG_KEYS = ("model", "mechanism", "size", "k", "f", "l_h", "l_q", "learning_rate",
                "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
-EPOCH_METRICS = ("train_loss", "train_opt", "train_suc", "val_loss", "val_opt", "val_suc",
-                 "diverged")
+EPOCH_METRICS = ("train_loss", "train_opt", "train_suc", "train_spl", "val_loss", "val_opt",
+                 "val_suc", "val_spl", "diverged")
+# Per-epoch metrics added after sweeps were run: history rows written before them lack them
+# and read back as NaN (results rows: None, left out of the summary statistics).
+LATER_EPOCH_METRICS = ("train_spl", "val_spl")
 
 
 class SweepError(ValueError):
@@ -295,8 +298,9 @@ def _stats(values: list[float]) -> dict:
 def summarize(rows: list[dict]) -> list[dict]:
     """One entry per configuration (every key of ``CONFIG_KEYS``): mean and sample std
     (ddof=1; None for one seed) over its seeds of each ``SUMMARY_METRICS`` value, computed
-    over the runs that did not diverge, and for each %Opt threshold the mean epoch over the
-    runs that reached it (with how many did)."""
+    over the runs that did not diverge (and that have it: rows written before SPL existed
+    have no ``test_spl``), and for each %Opt threshold the mean epoch over the runs that
+    reached it (with how many did)."""
     configs: dict[tuple, list[dict]] = {}
     for row in rows:
         configs.setdefault(tuple(row[k] for k in CONFIG_KEYS), []).append(row)
@@ -307,7 +311,7 @@ def summarize(rows: list[dict]) -> list[dict]:
         entry.update(seeds=[r["seed"] for r in members], num_runs=len(members),
                      num_diverged=len(members) - len(ok))
         for name in SUMMARY_METRICS:
-            entry[name] = _stats([r[name] for r in ok if r[name] is not None])
+            entry[name] = _stats([r[name] for r in ok if r.get(name) is not None])
         for name in REACH_KEYS:
             reached = [r[name] for r in ok if r[name] > 0]
             entry[name] = {**_stats(reached), "reached": len(reached)}
@@ -327,7 +331,7 @@ def summary_markdown(summary: list[dict], title: str = "Sweep summary") -> str:
     varied = [k for k in ("learning_rate", "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
               if len({e[k] for e in summary}) > 1 or k == "learning_rate"]
     head = ["model", "mech", "size", "K", "F", "l_h", "l_q", *varied, "seeds", "diverged",
-            "val %Opt (best)", "test %Opt", "test %Suc", "final train %Opt",
+            "val %Opt (best)", "test %Opt", "test %Suc", "test SPL", "final train %Opt",
             "final val %Opt", "best epoch", "epochs to 90%", "epochs to 95%"]
     lines = [f"# {title}", "", "Mean ± sample std over seeds (runs that did not diverge); "
              "'epochs to' averages the runs that reached it (reached/ok runs).", "",
@@ -339,7 +343,8 @@ def summary_markdown(summary: list[dict], title: str = "Sweep summary") -> str:
         cells = [e["model"], e["mechanism"], e["size"], e["k"], e["f"], e["l_h"],
                  e["l_q"] if e["model"] != "gppn" else "-", *(f"{e[k]:g}" for k in varied),
                  e["num_runs"], e["num_diverged"], _pm(e["best_val_opt"]), _pm(e["test_opt"]),
-                 _pm(e["test_suc"]), _pm(e["final_train_opt"]), _pm(e["final_val_opt"]),
+                 _pm(e["test_suc"]), _pm(e["test_spl"]), _pm(e["final_train_opt"]),
+                 _pm(e["final_val_opt"]),
                  _pm(e["best_epoch"], 1.0), *reach]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
@@ -487,6 +492,14 @@ def _metrics_row(epoch: int, metrics, keep: int, wall: float, mazes: int) -> dic
     return row
 
 
+def _epoch_values(row: dict, name: str, num: int) -> list:
+    """``row[name]`` of a history row ([runs]); NaNs for a metric added since it was written
+    (:data:`LATER_EPOCH_METRICS`)."""
+    if name not in row and name in LATER_EPOCH_METRICS:
+        return [float("nan")] * num
+    return row[name]
+
+
 def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
                chunk: int | None, show: bool, on_epoch) -> dict:
     config = spec.train_config(group)
@@ -562,8 +575,8 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
     final = to_host(progs.final((state, hp_global), arrays))
     host_state = to_host({"best_epoch": state.best_epoch, "diverged": state.diverged,
                           "epoch": state.epoch})
-    curves = {name: np.array([r[name] for r in rows]).T.reshape(num, len(rows))
-              for name in EPOCH_METRICS}
+    curves = {name: np.array([_epoch_values(r, name, num) for r in rows]).T.reshape(
+        num, len(rows)) for name in EPOCH_METRICS}
     reach = np.asarray(epochs_to_reach(curves["val_opt"])) if rows else -np.ones((num, 4),
                                                                                np.int32)
     walls = [r["wall_seconds"] for r in rows]

@@ -147,9 +147,11 @@ class EpochMetrics(NamedTuple):
     train_loss: jax.Array
     train_opt: jax.Array
     train_suc: jax.Array
+    train_spl: jax.Array
     val_loss: jax.Array
     val_opt: jax.Array
     val_suc: jax.Array
+    val_spl: jax.Array
     diverged: jax.Array
 
 
@@ -264,7 +266,7 @@ def init_state(config: TrainConfig, key: jax.Array, hparams: HParams, sample) ->
 
 
 def evaluate_params(config: TrainConfig, params, split: SplitArrays):
-    """(loss, %Opt, %Suc) means over all mazes of ``split``, in fixed-size batches.
+    """(loss, %Opt, %Suc, SPL) means over all mazes of ``split``, in fixed-size batches.
 
     The last batch is padded by repeating mazes and the padding is weighted out, so every
     maze counts once whatever the batch size.
@@ -294,10 +296,10 @@ def evaluate_params(config: TrainConfig, params, split: SplitArrays):
             lg[None], a[None], m[None], config.mask_walls))(logits, batch.actions, batch.mazes)
         m = _batch_metrics(get_mechanism(mech), batch, logits)
         return jnp.stack([(per_maze_loss * w).sum(), (m.optimal * w).sum(),
-                          (m.success * w).sum()])
+                          (m.success * w).sum(), (m.spl * w).sum()])
 
     sums = jax.lax.map(one, (index.reshape(num_batches, size), weight)).sum(axis=0)
-    return sums[0] / n, sums[1] / n, sums[2] / n
+    return sums[0] / n, sums[1] / n, sums[2] / n, sums[3] / n
 
 
 def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
@@ -330,18 +332,18 @@ def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
         updates, opt_state = tx.update(grads, opt_state, params)
         m = _batch_metrics(mech, batch, jax.lax.stop_gradient(logits))
         return (optax.apply_updates(params, updates), opt_state), jnp.stack(
-            [loss, m.optimal.mean(), m.success.mean()])
+            [loss, m.optimal.mean(), m.success.mean(), m.spl.mean()])
 
     (params, opt_state), per_batch = jax.lax.scan(
         step, (state.params, state.opt_state),
         order.reshape(num_batches, config.batch_size))
-    train_loss, train_opt, train_suc = per_batch.mean(axis=0)
-    val_loss, val_opt, val_suc = evaluate_params(config, params, data.valid)
+    train_loss, train_opt, train_suc, train_spl = per_batch.mean(axis=0)
+    val_loss, val_opt, val_suc, val_spl = evaluate_params(config, params, data.valid)
 
     new_state = next_state(state, params, opt_state, key,
                            jnp.isfinite(train_loss) & jnp.isfinite(val_loss), val_opt)
-    return new_state, EpochMetrics(train_loss, train_opt, train_suc, val_loss, val_opt,
-                                   val_suc, new_state.diverged)
+    return new_state, EpochMetrics(train_loss, train_opt, train_suc, train_spl, val_loss,
+                                   val_opt, val_suc, val_spl, new_state.diverged)
 
 
 def next_state(state: TrainState, params, opt_state, key, finite, val_opt) -> TrainState:
@@ -373,11 +375,13 @@ def epochs_to_reach(val_opt, thresholds=THRESHOLDS):
 
 
 def selected_model_metrics(config: TrainConfig, state: TrainState, data: TrainData) -> dict:
-    """Validation and test (loss, %Opt, %Suc) of the selected (best-by-validation) model."""
+    """Validation and test (loss, %Opt, %Suc, SPL) of the selected (best-by-validation)
+    model."""
     val = evaluate_params(config, state.best_params, data.valid)
     test = evaluate_params(config, state.best_params, data.test)
     return {"best_val_loss": val[0], "best_val_opt": val[1], "best_val_suc": val[2],
-            "test_loss": test[0], "test_opt": test[1], "test_suc": test[2]}
+            "best_val_spl": val[3], "test_loss": test[0], "test_opt": test[1],
+            "test_suc": test[2], "test_spl": test[3]}
 
 
 def train_run(config, key, hparams: HParams, data, *, init=init_state, epoch=run_epoch,
@@ -404,7 +408,8 @@ def make_train(config: TrainConfig, data: TrainData):
     """``train(key, hparams) -> (state, history)``, pure and jit-compiled.
 
     ``history`` maps names to arrays: per epoch ``train_loss``, ``train_opt``, ``train_suc``,
-    ``val_loss``, ``val_opt``, ``val_suc``, ``diverged`` ([epochs]); ``epochs_to_reach``
+    ``train_spl``, ``val_loss``, ``val_opt``, ``val_suc``, ``val_spl``, ``diverged``
+    ([epochs]); ``epochs_to_reach``
     ([4], for 50/75/90/95 %Opt); and the selected model's ``best_val_*`` and ``test_*``.
     The data is passed to the compiled program as an argument, not baked into it.
     """

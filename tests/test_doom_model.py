@@ -37,10 +37,13 @@ from jgppn.doom.training import (
     config_to_dict,
     doom_split,
     fit_doom,
+    forward,
     jit_init_state,
     jit_train_steps,
     make_train,
+    per_maze_metrics,
 )
+from jgppn.metrics import actions_from_logits, policy_metrics
 from jgppn.models import PlannerConfig, count_params, make_planner
 from jgppn.training import HParams, check_hparams
 
@@ -240,6 +243,12 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     del record["config"]["micro_batch"]
     with open(tmp_path / "a" / "config.json", "w") as handle:
         json.dump(record, handle)
+    # ... and so does one whose history rows were written before SPL existed
+    with open(tmp_path / "a" / "history.jsonl") as handle:
+        old = [{k: v for k, v in json.loads(line).items()
+                if k not in ("train_spl", "val_spl")} for line in handle]
+    with open(tmp_path / "a" / "history.jsonl", "w") as handle:
+        handle.writelines(json.dumps(r) + "\n" for r in old)
     resumed = fit_doom(config, data_dir, 0, tmp_path / "a", hparams, resume=True,
                        progress=False)
     whole = fit_doom(config, data_dir, 0, tmp_path / "b", hparams, progress=False)
@@ -251,8 +260,9 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     rows = history("b")
     assert [r["epoch"] for r in rows] == [1, 2, 3]
     for a, b in zip(history("a"), rows, strict=True):
-        for name in ("train_loss", "val_loss", "val_acc", "val_opt"):
-            assert a[name] == pytest.approx(b[name], rel=1e-5, abs=1e-6)
+        for name in ("train_loss", "val_loss", "val_acc", "val_opt", "val_spl"):
+            if name in a or a["epoch"] > 1:  # the first epoch's row is from before SPL
+                assert a[name] == pytest.approx(b[name], rel=1e-5, abs=1e-6)
     assert rows[-1]["train_loss"] < rows[0]["train_loss"]
     assert rows[-1]["train_design_loss"] < 0.8 * rows[0]["train_design_loss"]
     assert rows[-1]["val_acc"] > rows[0]["train_acc"] + 0.1
@@ -267,6 +277,28 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     assert os.path.isdir(tmp_path / "b" / "checkpoints")
     with pytest.raises(ValueError, match="already holds a run"):
         fit_doom(config, data_dir, 0, tmp_path / "b", hparams, progress=False)
+
+
+def test_per_maze_metrics_are_the_2d_policy_metrics(news_dataset):
+    """%Opt, %Suc and SPL of the 3D evaluator are jgppn.metrics' (tested against rollouts)
+    of the greedy policy of the same logits."""
+    split = news_dataset.valid
+    batch = doom_split("news", synthetic_views(split.mazes, 16), split.mazes,
+                       split.goal_maps, split.actions)
+    config = tiny_config("vin")
+    state = jit_init_state(config, jax.random.key(0), check_hparams(HParams()), batch)
+
+    @jax.jit
+    def evaluate(params, batch):
+        logits, design_logits = forward(config, params, batch)
+        return logits, per_maze_metrics(config, batch, logits, design_logits)
+
+    logits, got = evaluate(state.params, batch)
+    got = np.asarray(got)
+    want = policy_metrics("news", split.mazes, split.goal_maps, actions_from_logits(logits))
+    assert got.shape == (len(split), len(METRICS))
+    for name, values in (("opt", want.optimal), ("suc", want.success), ("spl", want.spl)):
+        np.testing.assert_allclose(got[:, METRICS.index(name)], values, atol=1e-6)
 
 
 def test_micro_batches_give_the_whole_batch_updates(news_dataset):

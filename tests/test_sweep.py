@@ -27,7 +27,7 @@ SPEC = dict(models=["vin"], sizes=[7], ks=[4], fs=[3], l_hs=[8], l_qs=[8], seeds
             learning_rates=[3e-3, 1e30], epochs=2, batch_size=16, eval_batch_size=32,
             train_size=64, valid_size=24, test_size=24)
 NUMERIC = ("best_val_loss", "best_val_opt", "best_val_suc", "test_loss", "test_opt",
-           "test_suc", "final_train_opt", "final_val_opt")
+           "test_suc", "final_train_opt", "final_val_opt", "best_val_spl", "test_spl")
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +184,8 @@ def test_driver_equals_standalone_and_divergence_stays_per_run(swept, standalone
         assert row["diverged"] == (row["learning_rate"] == 1e30)
         assert row["epochs_done"] == 2  # the group ran on although half of it diverged
         assert row["best_epoch"] == want["best_epoch"]
-        for name in ("best_val_opt", "test_opt", "test_suc", "best_val_loss", "test_loss"):
+        for name in ("best_val_opt", "test_opt", "test_suc", "best_val_loss", "test_loss",
+                     "best_val_spl", "test_spl"):
             assert row[name] == pytest.approx(float(want[name]), rel=1e-5, abs=1e-6), name
         assert [row[f"epochs_to_{t}"] for t in (50, 75, 90, 95)] == list(want["epochs_to_reach"])
         if not row["diverged"]:
@@ -195,6 +196,9 @@ def test_driver_equals_standalone_and_divergence_stays_per_run(swept, standalone
         np.testing.assert_allclose(history["val_opt"][i], want["val_opt"], rtol=1e-5,
                                    atol=1e-6)
         np.testing.assert_allclose(history["train_loss"][i], want["train_loss"], rtol=1e-5)
+        if not row["diverged"]:
+            np.testing.assert_allclose(history["val_spl"][i], want["val_spl"], rtol=1e-5,
+                                       atol=1e-6)
     on_disk = [json.loads(line) for line in open(out / "results.jsonl")]
     assert on_disk == json.loads(json.dumps(rows))
     assert "±" in (out / "summary.md").read_text()
@@ -262,6 +266,44 @@ def test_resume_continues_a_killed_group_and_skips_finished_ones(spec, dataset, 
     assert again.groups_skipped == [spec.groups()[0].name] and again.groups_run == []
     assert (gdir / "result.json").stat().st_mtime_ns == mtime
     assert again.rows == resumed.rows
+
+
+def test_group_and_rows_from_before_spl_resume_and_summarise(spec, dataset, swept, tmp_path):
+    """A group killed after epoch 1 whose history rows lack SPL (written before it existed)
+    resumes to the same rows; that epoch's SPL reads back as NaN. Results rows without SPL
+    summarise with no SPL statistics and print ``--``."""
+    datasets = {("news", 7): dataset}
+    group = spec.groups()[0].name
+
+    class Killed(Exception):
+        pass
+
+    def kill(g, epoch, row):
+        if epoch == 1:
+            raise Killed
+
+    with pytest.raises(Killed):
+        run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, on_epoch=kill)
+    path = tmp_path / "s" / "groups" / group / "history.jsonl"
+    old = [{k: v for k, v in json.loads(line).items() if k not in ("train_spl", "val_spl")}
+           for line in open(path)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in old))
+    resumed = run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, resume=True)
+    for got, want in zip(resumed.rows, swept[1].rows, strict=True):
+        for name in (*NUMERIC, "best_epoch", "diverged"):
+            assert got[name] == pytest.approx(want[name], rel=1e-6, abs=1e-7), name
+    curve, fresh = resumed.histories[group]["val_spl"], swept[1].histories[group]["val_spl"]
+    assert curve.shape == fresh.shape and np.isnan(curve[:, 0]).all()
+    np.testing.assert_allclose(curve[:, 1], fresh[:, 1], rtol=1e-6)
+
+    ok = [r for r in swept[1].rows if not r["diverged"]]
+    without = [{k: v for k, v in r.items() if k not in ("test_spl", "best_val_spl")}
+               for r in ok]
+    (entry,), (before,) = summarize(ok), summarize(without)
+    assert entry["test_spl"]["mean"] == pytest.approx(np.mean([r["test_spl"] for r in ok]))
+    assert before["test_spl"]["mean"] is None and before["test_opt"] == entry["test_opt"]
+    header, _, cells = sweep_lib.summary_markdown([before]).strip().splitlines()[-3:]
+    assert cells.split(" | ")[header.split(" | ").index("test SPL")] == "--"
 
 
 # ------------------------------------------------------------------------------ devices

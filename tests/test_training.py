@@ -11,8 +11,9 @@ from experiments import evaluate as evaluate_cli
 from experiments import train as train_cli
 from jgppn.checkpoint import CheckpointError
 from jgppn.data import save_dataset
-from jgppn.models import PlannerConfig
-from jgppn.run import RunError, fit
+from jgppn.metrics import actions_from_logits
+from jgppn.models import PlannerConfig, make_planner
+from jgppn.run import RunError, fit, restore_best_params
 from jgppn.training import (
     HParams,
     TrainConfig,
@@ -24,7 +25,9 @@ from jgppn.training import (
     jit_run_epoch,
     make_train,
     micro_batch_size,
+    split_arrays,
 )
+from tests.reference import rollout_spl
 
 TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
 CONFIG = TrainConfig(planner=TINY, epochs=3, batch_size=16, eval_batch_size=32)
@@ -218,3 +221,76 @@ def test_missing_and_corrupt_checkpoints(dataset, tmp_path, capsys):
     save_dataset(dataset, tmp_path / "d.npz")
     assert evaluate_cli.main([str(tmp_path / "r"), "--data", str(tmp_path / "d.npz")]) == 2
     assert "no checkpoints in this run directory" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ SPL
+
+
+def test_evaluation_spl_equals_python_rollouts_of_the_planner(data, history):
+    state, h = history
+    split = data.test
+    logits = make_planner(TINY).apply({"params": state.best_params}, split.mazes,
+                                      split.goal_maps)
+    actions = np.asarray(actions_from_logits(logits))
+    mazes, maps = np.asarray(split.mazes), np.asarray(split.goal_maps)
+    expected = [rollout_spl("news", mazes[i], tuple(int(v) for v in np.argwhere(maps[i])[0]),
+                            actions[i]) for i in range(len(mazes))]
+    _, _, suc, spl = (float(v) for v in jit_evaluate(CONFIG, state.best_params, split))
+    assert spl == pytest.approx(np.mean(expected), abs=1e-6)
+    assert 0 < spl < 1 and spl <= suc + 1e-6  # SPL never exceeds the reachable success rate
+    assert float(h["test_spl"]) == pytest.approx(spl, abs=1e-6)
+    assert h["train_spl"].shape == h["val_spl"].shape == (3,)
+    assert np.all((h["val_spl"] > 0) & (h["val_spl"] <= 1))
+
+
+def _strip_spl(path) -> int:
+    """Rewrite a history.jsonl as code from before SPL wrote it (no *_spl entries)."""
+    rows = [json.loads(line) for line in open(path)]
+    with open(path, "w") as handle:
+        handle.writelines(json.dumps({k: v for k, v in r.items()
+                                      if k not in ("train_spl", "val_spl")}) + "\n"
+                          for r in rows)
+    return len(rows)
+
+
+def test_run_directory_from_before_spl_resumes_and_evaluates(dataset, history, tmp_path,
+                                                             capsys):
+    """A run killed after epoch 1 whose history rows lack SPL (written before it existed)
+    resumes to the pure run's result, with SPL in the new rows and the summary; the evaluate
+    command prints it and gives the library's number."""
+    _, h = history
+
+    class Killed(Exception):
+        pass
+
+    def kill(epoch, row):
+        if epoch == 1:
+            raise Killed
+
+    run = tmp_path / "old"
+    hparams = HParams(learning_rate=3e-3)
+    with pytest.raises(Killed):
+        fit(CONFIG, dataset, 0, run, hparams, progress=False, on_epoch=kill)
+    assert _strip_spl(run / "history.jsonl") == 1
+    summary = fit(CONFIG, dataset, 0, run, hparams, progress=False, resume=True)
+    for name in ("test_spl", "best_val_spl", "test_opt", "test_suc"):
+        assert summary[name] == pytest.approx(float(h[name]), abs=1e-6), name
+    rows = [json.loads(line) for line in open(run / "history.jsonl")]
+    assert [r["epoch"] for r in rows] == [1, 2, 3] and "val_spl" not in rows[0]
+    np.testing.assert_allclose([r["val_spl"] for r in rows[1:]], h["val_spl"][1:], atol=1e-6)
+    assert json.loads((run / "summary.json").read_text())["test_spl"] == summary["test_spl"]
+
+    path = tmp_path / "news7.npz"
+    save_dataset(dataset, path)
+    capsys.readouterr()
+    assert evaluate_cli.main([str(run), "--data", str(path), "--splits", "valid,test"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    assert result["test"]["spl"] == pytest.approx(summary["test_spl"], abs=1e-6)
+    assert result["valid"]["spl"] == pytest.approx(summary["best_val_spl"], abs=1e-6)
+    assert lines[1].startswith("test ") and f"SPL {100 * summary['test_spl']:6.2f}" in lines[1]
+    test = split_arrays("news", dataset.test)
+    params, _ = restore_best_params(run, CONFIG, json.loads((run / "config.json").read_text()),
+                                    test)
+    assert float(jit_evaluate(CONFIG, params, test)[3]) == pytest.approx(
+        result["test"]["spl"], abs=1e-7)

@@ -78,9 +78,10 @@ from .model import (
     make_doom_model,
 )
 
-METRICS = ("loss", "policy_loss", "design_loss", "acc", "opt", "suc", "interior_acc")
+METRICS = ("loss", "policy_loss", "design_loss", "acc", "opt", "suc", "interior_acc", "spl")
 """Per-split metrics, in this order everywhere (means over mazes); ``interior_acc`` is %Acc
-without the border cells (see :func:`jgppn.doom.model.design_accuracy`)."""
+without the border cells (see :func:`jgppn.doom.model.design_accuracy`); ``spl`` is SPL
+(:mod:`jgppn.metrics`; added later: history rows and summaries written before lack it)."""
 
 
 @dataclass(frozen=True)
@@ -227,6 +228,7 @@ class EpochMetrics(NamedTuple):
     train_opt: jax.Array
     train_suc: jax.Array
     train_interior_acc: jax.Array
+    train_spl: jax.Array
     val_loss: jax.Array
     val_policy_loss: jax.Array
     val_design_loss: jax.Array
@@ -234,6 +236,7 @@ class EpochMetrics(NamedTuple):
     val_opt: jax.Array
     val_suc: jax.Array
     val_interior_acc: jax.Array
+    val_spl: jax.Array
     diverged: jax.Array
 
 
@@ -244,7 +247,7 @@ def forward(config: DoomTrainConfig, params, batch: DoomSplit, design=None):
 
 
 def per_maze_metrics(config: DoomTrainConfig, batch: DoomSplit, logits, design_logits):
-    """``[B, 7]``: the :data:`METRICS` per maze (%Acc, %Opt, %Suc as fractions)."""
+    """``[B, 8]``: the :data:`METRICS` per maze (%Acc, %Opt, %Suc, SPL as fractions)."""
     policy = jax.vmap(lambda lg, a, m: cross_entropy(lg[None], a[None], m[None],
                                                      config.mask_walls))(
         logits, batch.actions, batch.mazes)
@@ -256,7 +259,8 @@ def per_maze_metrics(config: DoomTrainConfig, batch: DoomSplit, logits, design_l
     pm = metrics_from_distances(batch.mazes, batch.distances, achieved)
     return jnp.stack([policy + config.design_weight * design, policy, design, acc,
                       pm.optimal, pm.success,
-                      design_accuracy(design_logits, batch.mazes, interior=True)], axis=1)
+                      design_accuracy(design_logits, batch.mazes, interior=True), pm.spl],
+                     axis=1)
 
 
 def init_state(config: DoomTrainConfig, key, hparams: HParams, sample: DoomSplit) -> TrainState:
@@ -271,7 +275,7 @@ def init_state(config: DoomTrainConfig, key, hparams: HParams, sample: DoomSplit
 
 
 def evaluate_sums(config: DoomTrainConfig, params, split: DoomSplit):
-    """Sums over the mazes of ``split`` of the :data:`METRICS` ([7]); padded batches are
+    """Sums over the mazes of ``split`` of the :data:`METRICS` ([8]); padded batches are
     weighted out, so each maze counts once. Divide by ``len(split)`` for means."""
     n = split.mazes.shape[0]
     if n == 0:
@@ -291,7 +295,7 @@ def evaluate_sums(config: DoomTrainConfig, params, split: DoomSplit):
 
 
 def evaluate_params(config: DoomTrainConfig, params, split: DoomSplit):
-    """Means over ``split`` of the :data:`METRICS`, float32 [7]."""
+    """Means over ``split`` of the :data:`METRICS`, float32 [8]."""
     return evaluate_sums(config, params, split) / max(split.mazes.shape[0], 1)
 
 
@@ -299,7 +303,7 @@ def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
                 split: DoomSplit, order):
     """Updates over the batches ``order`` int [num_batches, B] of ``split`` (a ``lax.scan``).
 
-    Returns ``(params, opt_state, per_batch [num_batches, 7])`` (metrics before each update).
+    Returns ``(params, opt_state, per_batch [num_batches, 8])`` (metrics before each update).
     """
     tx = make_optimizer(config.train_config, hparams)
     micro = micro_batch_size(config.train_config, config.batch_size, split.mazes.shape[1])
@@ -340,7 +344,7 @@ def finish_epoch(state: TrainState, params, opt_state, key, train_means, val_mea
 def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
                 train: DoomSplit):
     """The training half of an epoch: shuffle by the state's key, scan over the batches (the
-    last partial batch dropped). ``(params, opt_state, next key, train means [7])``."""
+    last partial batch dropped). ``(params, opt_state, next key, train means [8])``."""
     key = jax.random.wrap_key_data(state.key)
     key, shuffle_key = jax.random.split(key)
     n = train.mazes.shape[0]
@@ -410,7 +414,7 @@ def _eval_batch(config: DoomTrainConfig, params, batch: DoomSplit, weight):
 def evaluate_batched(config: DoomTrainConfig, params, split: DoomSplit) -> np.ndarray:
     """Means of the :data:`METRICS` like :func:`evaluate_params`, but as a host loop over
     one compiled batch of ``eval_batch_size`` mazes (the last padded and weighted out), so
-    every split and block shares one program. float64 [7]."""
+    every split and block shares one program. float64 [8]."""
     n, size = split.mazes.shape[0], config.eval_batch_size
     sums = jnp.zeros(len(METRICS), jnp.float32)
     for start in range(0, n, size):  # dispatched asynchronously; one sync at the end

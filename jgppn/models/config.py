@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from jgppn.mechanisms import get_mechanism
+from jgppn.models.remat import check_remat
 
 MODELS = ("vin", "gppn", "hypervin")
 GATES = ("single", "full")
@@ -27,6 +28,9 @@ class PlannerConfig:
       per-cell LSTMCell) or "full" (a ConvLSTM: all 4 gates from an F×F conv of h).
     - ``dtype``: compute dtype; parameters stay float32 and logits are returned as float32.
     - ``unroll``: ``lax.scan`` unroll factor of the K-step recurrence (speed only).
+    - ``remat``: rematerialise the recurrence in the backward pass (memory only; same logits
+      and gradients): 0 off, n ≥ 1 checkpoint every n recurrent steps, -1 every round(√K)
+      steps (see :mod:`jgppn.models.remat` and each model's docstring).
     """
 
     model: str = "gppn"
@@ -38,6 +42,7 @@ class PlannerConfig:
     gppn_gate: str = "single"
     dtype: str = "float32"
     unroll: int = 1
+    remat: int = 0
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -50,6 +55,7 @@ class PlannerConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        check_remat(self.remat)
         if self.f % 2 == 0:
             raise ValueError(f"f must be odd (zero 'same' padding), got f={self.f}")
         if self.gppn_gate not in GATES:

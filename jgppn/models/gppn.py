@@ -35,6 +35,7 @@ from jgppn.models.common import (
     to_logits,
     uniform_init,
 )
+from jgppn.models.remat import checkpointed_steps, segment_length
 
 
 class LSTMParams(nn.Module):
@@ -162,7 +163,7 @@ def _update(z, x, c, wts: GateWeights, grid, dt):
 
 
 def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
-    """``steps`` ≥ 1 LSTM updates from (h0, c0) [N,l_h]: -> (h, saved for the backward pass).
+    """``steps`` ≥ 1 LSTM updates from (h0, c0) [N,l_h]: -> ((h, c), saved for the backward).
 
     The scan carry holds the projection (z, x) of h (next to h and c), so that each body ends
     with the matmul and its outputs are materialised between iterations (otherwise XLA fuses
@@ -182,12 +183,14 @@ def _recurrence_fwd(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
                                        unroll=unroll)
     h_out, c_out, _ = _cell(_gates(z, x, wts), c)
     last = (z[:, :g4], c, _augment(h, x, dt))
-    return h_out.astype(dt), (saved, last, c_out, wts)
+    return (h_out.astype(dt), c_out), (saved, last, c_out, wts)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
 def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt, unroll: int):
-    """h after ``steps`` single-gate GPPN updates; h0, c0 [N,l_h], grid = (B, S, S).
+    """(h dt, c float32) [N,l_h] after ``steps`` single-gate GPPN updates of h0, c0 [N,l_h];
+    grid = (B, S, S). (c is returned so that segments of updates can be chained, see
+    ``GPPN.remat``.)
 
     Same maths as autodiff through the forward, with a hand-written backward pass: one reverse
     scan whose matmuls are all in [M,K]x[K,N] form (on CPU XLA runs transposed-operand bf16
@@ -208,7 +211,8 @@ CPU_EVAL_CHAINS = 2
 
 
 def _recurrence_primal(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
-    """:func:`_recurrence_fwd`'s h, saving nothing (the same values: rows are independent)."""
+    """:func:`_recurrence_fwd`'s (h, c), saving nothing (the same values: rows are
+    independent)."""
     chains = CPU_EVAL_CHAINS if jax.default_backend() == "cpu" else 1
     chains = chains if grid[0] % chains == 0 else 1
     chain_grid = (grid[0] // chains, *grid[1:])
@@ -219,14 +223,17 @@ def _recurrence_primal(h0, c0, wts: GateWeights, steps, grid, dt, unroll):
     init = tuple((*_project(h, wts, chain_grid), c)
                  for h, c in zip(jnp.split(h0, chains), jnp.split(c0, chains), strict=True))
     carry, _ = jax.lax.scan(body, init, None, length=steps - 1, unroll=unroll)
-    return jnp.concatenate([_cell(_gates(z, x, wts), c)[0].astype(dt) for z, x, c in carry])
+    out = [_cell(_gates(z, x, wts), c)[:2] for z, x, c in carry]
+    return (jnp.concatenate([h.astype(dt) for h, _ in out]),
+            jnp.concatenate([c for _, c in out]))
 
 
 def _recurrence_vjp_fwd(h0, c0, wts, steps, grid, dt, unroll):
     return _recurrence_fwd(h0, c0, wts, steps, grid, dt, unroll)
 
 
-def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
+def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, cotangents):
+    dh, dc_out = cotangents
     saved_mid, last, c_out, wts = saved
     lh, g4 = dh.shape[1], wts.w_ih.shape[0]
     f = math.isqrt(wts.w.shape[1] - g4)
@@ -252,7 +259,7 @@ def _recurrence_vjp_bwd(steps, grid, dt, unroll, saved, dh):
         acc = grads if acc is None else jax.tree.map(jnp.add, acc, grads)
         return (y[:, :lh] + dense(dtaps, taps_t), dc, c_prev, acc), None
 
-    carry, _ = step((dh, jnp.zeros(dh.shape, jnp.float32), c_out, None), last)
+    carry, _ = step((dh, dc_out.astype(jnp.float32), c_out, None), last)
     (dh, dc, _, acc), _ = jax.lax.scan(step, carry, saved_mid, reverse=True, unroll=unroll)
     g_gates, g_taps, db_x = acc
     dw = jnp.concatenate([g_gates[:lh], g_taps[:lh, :ff]], axis=1).astype(wts.w.dtype)
@@ -273,6 +280,15 @@ class GPPN(nn.Module):
     "autodiff": the same forward, differentiated by JAX; "conv": the textbook form
     (``lax.conv`` for x plus a separate ``h·w_hh`` dot), differentiated by JAX.
     The full gate always uses ``lax.conv`` and autodiff.
+
+    ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 updates
+    as segments of n (the last one shorter when n does not divide K−1), each under
+    ``jax.checkpoint``, so the backward pass keeps only (h, c) at each segment's start; -1
+    uses n = round(√K). With every ``impl`` and both gates a segment is a call of the same
+    recurrence on fewer steps: for "custom" each segment is one :func:`single_gate_recurrence`,
+    whose hand-written backward pass then runs per segment on residuals that its forward
+    recomputes just before; for "autodiff"/"conv" and the full gate JAX differentiates each
+    segment's scan. ``return_intermediates`` (no gradients taken) ignores ``remat``.
     """
 
     num_actions: int
@@ -284,6 +300,7 @@ class GPPN(nn.Module):
     dtype: jnp.dtype = jnp.float32
     unroll: int = 1
     impl: str = "custom"
+    remat: int = 0
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -329,17 +346,21 @@ class GPPN(nn.Module):
             def cell(proj, c):
                 return lstm_update(proj[0] + proj[1] * w_ih[0] + b_ih + b_hh, c, dt)
 
-            return _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, keep)
+            return self._recurrence(project, cell, h0, c0, steps, keep)
 
         taps = k_x.reshape(f * f, lh).T  # taps[:, u·F+v] = k_x[u, v, :, 0]
         wts = GateWeights(jnp.concatenate([w_hh, taps], axis=1).astype(dt), w_ih[0],
                           b_ih + b_hh, b_x)
         if keep:  # the forward pass alone, keeping the hidden maps
-            h, saved = _recurrence_fwd(h0, c0, wts, steps, grid, dt, self.unroll)
+            (h, _), saved = _recurrence_fwd(h0, c0, wts, steps, grid, dt, self.unroll)
             (*_, augs), (*_, aug_last), _, _ = saved  # augs hold h0..h_{K-2} transposed
             return h, jnp.swapaxes(jnp.concatenate([augs, aug_last[None]])[1:, :lh], 1, 2)
         if self.impl == "custom":
-            return single_gate_recurrence(h0, c0, wts, steps, grid, dt, self.unroll), None
+            def run(hc, n):
+                return single_gate_recurrence(*hc, wts, n, grid, dt, self.unroll)
+
+            segment = segment_length(self.remat, self.k)
+            return checkpointed_steps(run, (h0, c0), steps, segment)[0], None
 
         def project(h):
             return _project(h, wts, grid)
@@ -348,7 +369,7 @@ class GPPN(nn.Module):
             h, c, _ = _cell(_gates(*proj, wts), c)
             return h.astype(dt), c
 
-        return _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, keep)
+        return self._recurrence(project, cell, h0, c0, steps, keep)
 
     def _full_gate(self, h0, c0, grid, keep):
         """K−1 ConvLSTM updates (all 4 gates from ConvF×F(h)); same outputs as _single_gate."""
@@ -364,12 +385,25 @@ class GPPN(nn.Module):
         def cell(pre, c):
             return lstm_update(pre, c, dt)
 
-        return _autodiff_recurrence(project, cell, h0, c0, self.k - 1, self.unroll, keep)
+        return self._recurrence(project, cell, h0, c0, self.k - 1, keep)
+
+    def _recurrence(self, project, cell, h0, c0, steps, keep):
+        """:func:`_autodiff_recurrence`'s (h, h1..h_{steps-1} if ``keep`` else None), its
+        updates checkpointed per ``self.remat`` when the hidden maps are not kept."""
+        if keep:
+            h, _, mid = _autodiff_recurrence(project, cell, h0, c0, steps, self.unroll, True)
+            return h, mid
+
+        def run(hc, n):
+            return _autodiff_recurrence(project, cell, *hc, n, self.unroll, False)[:2]
+
+        segment = segment_length(self.remat, self.k)
+        return checkpointed_steps(run, (h0, c0), steps, segment)[0], None
 
 
 def _autodiff_recurrence(project, cell, h0, c0, steps, unroll, keep):
     """``steps`` ≥ 1 updates ``h, c = cell(project(h), c)`` as one scan (see _recurrence_fwd
-    for why the carry is the projection): -> (h, stacked h1..h_{steps-1} or None)."""
+    for why the carry is the projection): -> (h, c, stacked h1..h_{steps-1} or None)."""
     def body(carry, _):
         proj, c = carry
         h, c = cell(proj, c)
@@ -377,4 +411,4 @@ def _autodiff_recurrence(project, cell, h0, c0, steps, unroll, keep):
 
     (proj, c), mid = jax.lax.scan(body, (project(h0), c0), None, length=steps - 1,
                                   unroll=unroll)
-    return cell(proj, c)[0], mid
+    return (*cell(proj, c), mid)

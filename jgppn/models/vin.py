@@ -32,6 +32,7 @@ from jgppn.models.common import (
     to_logits,
     torch_init,
 )
+from jgppn.models.remat import checkpointed_steps, segment_length
 
 
 def channel_max(q, num_orientations: int):
@@ -70,6 +71,22 @@ def _value_fwd(pr, wq, w, k, grid, f, o, unroll):
     v, (vs, idxs) = jax.lax.scan(body, v1, None, length=k - 1, unroll=unroll)
     q = q_r + dense(_patches(v, grid, f, dt), w)
     return q, (pr, wq, w, idx1, vs, idxs, v), jnp.concatenate([vs, v[None]], axis=0)
+
+
+def _value_autodiff(pr, wq, w, k, grid, f, o, unroll, segment):
+    """:func:`_value_fwd`'s q_final (the same maths, for JAX to differentiate), its K−1
+    updates checkpointed every ``segment`` steps (0: not at all, see
+    :func:`~jgppn.models.remat.checkpointed_steps`)."""
+    q_r = dense(pr, wq)
+
+    def run(v, n):
+        def body(v, _):
+            return _max_argmax(q_r + dense(_patches(v, grid, f, w.dtype), w), o)[0], None
+
+        return jax.lax.scan(body, v, None, length=n, unroll=unroll)[0]
+
+    v = checkpointed_steps(run, _max_argmax(q_r, o)[0], k - 1, segment)
+    return q_r + dense(_patches(v, grid, f, w.dtype), w)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
@@ -135,6 +152,14 @@ class VIN(nn.Module):
     ``impl`` (same maths, speed only): "custom" (default) computes each conv as patches·kernel
     and back-propagates through the max by hand (sparse); "autodiff" is the same forward
     differentiated by JAX; "conv" is the textbook ``lax.conv`` form, differentiated by JAX.
+
+    ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
+    updates as segments of n (the last one shorter when n does not divide K−1), each under
+    ``jax.checkpoint``; -1 uses n = round(√K). It applies to "autodiff" and "conv", whose
+    backward passes would otherwise keep each step's [N, l_q·O] q-map. "custom" ignores it:
+    its hand-written backward pass already keeps only v^k and the argmax channel per step
+    (2·O numbers per cell, what a checkpoint would keep anyway), never a q-map.
+    ``return_intermediates`` (no gradients taken) ignores ``remat`` too.
     """
 
     num_actions: int
@@ -146,6 +171,7 @@ class VIN(nn.Module):
     dtype: jnp.dtype = jnp.float32
     unroll: int = 1
     impl: str = "custom"
+    remat: int = 0
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -164,8 +190,11 @@ class VIN(nn.Module):
             pr = _patches(r.reshape(-1, o), grid, f, dt)
             wq, w = wq.reshape(-1, cq), w.reshape(-1, cq)
             args = (pr, wq, w, self.k, grid, f, o, self.unroll)
-            if return_intermediates or self.impl == "autodiff":
+            segment = segment_length(self.remat, self.k)
+            if return_intermediates:
                 q, _, vs = _value_fwd(*args)
+            elif self.impl == "autodiff":
+                q, vs = _value_autodiff(*args, segment), None
             else:
                 q, vs = value_recurrence(*args), None
             q = q.reshape(*grid, cq)
@@ -188,6 +217,12 @@ class VIN(nn.Module):
             return v_next, (v_next if keep else None)
 
         v1 = channel_max(q_r, o)
-        v, vs = jax.lax.scan(body, v1, None, length=self.k - 1, unroll=self.unroll)
+        if keep:
+            v, vs = jax.lax.scan(body, v1, None, length=self.k - 1, unroll=self.unroll)
+        else:
+            def run(v, n):
+                return jax.lax.scan(body, v, None, length=n, unroll=self.unroll)[0]
+
+            v = checkpointed_steps(run, v1, self.k - 1, segment_length(self.remat, self.k))
         q = q_r + conv2d(v.astype(self.dtype), w)
         return q, (jnp.concatenate([v1[None], vs], axis=0) if keep else None)
