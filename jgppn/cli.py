@@ -23,6 +23,9 @@ def add_training_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--gppn-gate", default=p.gppn_gate, help="single | full")
     group.add_argument("--dtype", default=p.dtype, help="float32 | bfloat16 compute")
     group.add_argument("--unroll", type=int, default=p.unroll, help="scan unroll (speed)")
+    group.add_argument("--remat", type=int, default=p.remat,
+                       help="checkpoint the recurrence every n steps in the backward pass "
+                            "(memory; 0 off, -1 every round(sqrt(K)) steps)")
     group = parser.add_argument_group("training")
     group.add_argument("--epochs", type=int, default=t.epochs)
     group.add_argument("--batch-size", type=int, default=t.batch_size)
@@ -52,7 +55,7 @@ def add_data_flags(parser: argparse.ArgumentParser) -> None:
 def configs_from_args(args) -> tuple[TrainConfig, HParams]:
     planner = PlannerConfig(model=args.model, mechanism=args.mechanism, k=args.k, f=args.f,
                             l_h=args.l_h, l_q=args.l_q, gppn_gate=args.gppn_gate,
-                            dtype=args.dtype, unroll=args.unroll)
+                            dtype=args.dtype, unroll=args.unroll, remat=args.remat)
     config = TrainConfig(planner=planner, epochs=args.epochs, batch_size=args.batch_size,
                          optimizer=args.optimizer, mask_walls=args.mask_walls,
                          eval_batch_size=args.eval_batch_size, micro_batch=args.micro_batch)

@@ -21,7 +21,7 @@ def make_planner(config: PlannerConfig) -> nn.Module:
     """The Flax module that ``config`` describes."""
     common = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
                   k=config.k, f=config.f, l_h=config.l_h, dtype=compute_dtype(config.dtype),
-                  unroll=config.unroll)
+                  unroll=config.unroll, remat=config.remat)
     if config.model == "vin":
         return VIN(l_q=config.l_q, **common)
     if config.model == "hypervin":

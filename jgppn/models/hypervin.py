@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from jgppn.models.common import Conv, conv2d_pair, extract_patches, planner_inputs, to_logits
+from jgppn.models.remat import checkpointed_steps, segment_length
 from jgppn.models.vin import channel_max
 
 
@@ -38,7 +39,13 @@ def patch_matmul(patches, kernels):
 
 
 class HyperVIN(nn.Module):
-    """Hyper-VIN planner; same call signature and outputs as :class:`~jgppn.models.vin.VIN`."""
+    """Hyper-VIN planner; same call signature and outputs as :class:`~jgppn.models.vin.VIN`.
+
+    ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
+    updates as segments of n (the last one shorter when n does not divide K−1), each under
+    ``jax.checkpoint`` (JAX differentiates each segment's scan); -1 uses n = round(√K).
+    ``return_intermediates`` (no gradients taken) ignores it.
+    """
 
     num_actions: int
     num_orientations: int
@@ -48,6 +55,7 @@ class HyperVIN(nn.Module):
     l_q: int = 32
     dtype: jnp.dtype = jnp.float32
     unroll: int = 1
+    remat: int = 0
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -73,7 +81,13 @@ class HyperVIN(nn.Module):
             return v, v
 
         v1 = channel_max(q_r, o)
-        v, vs = jax.lax.scan(step, v1, None, length=self.k - 1, unroll=self.unroll)
+        if return_intermediates:
+            v, vs = jax.lax.scan(step, v1, None, length=self.k - 1, unroll=self.unroll)
+        else:
+            def run(v, n):
+                return jax.lax.scan(step, v, None, length=n, unroll=self.unroll)[0]
+
+            v = checkpointed_steps(run, v1, self.k - 1, segment_length(self.remat, self.k))
         pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
         logits = to_logits(pi(q_of(v)), self.num_actions, o)
         if not return_intermediates:
