@@ -22,6 +22,9 @@ def add_training_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--l-q", type=int, default=p.l_q, help="VIN q channels")
     group.add_argument("--gppn-gate", default=p.gppn_gate, help="single | full")
     group.add_argument("--dtype", default=p.dtype, help="float32 | bfloat16 compute")
+    group.add_argument("--impl", default=p.impl,
+                       help="auto | custom | conv | autodiff | reference: how the planner "
+                            "computes (speed only; auto: custom on CPU, conv on GPU/TPU)")
     group.add_argument("--unroll", type=int, default=p.unroll, help="scan unroll (speed)")
     group.add_argument("--remat", type=int, default=p.remat,
                        help="checkpoint the recurrence every n steps in the backward pass "
@@ -55,6 +58,7 @@ def add_data_flags(parser: argparse.ArgumentParser) -> None:
 def configs_from_args(args) -> tuple[TrainConfig, HParams]:
     planner = PlannerConfig(model=args.model, mechanism=args.mechanism, k=args.k, f=args.f,
                             l_h=args.l_h, l_q=args.l_q, gppn_gate=args.gppn_gate,
+                            impl=args.impl,
                             dtype=args.dtype, unroll=args.unroll, remat=args.remat)
     config = TrainConfig(planner=planner, epochs=args.epochs, batch_size=args.batch_size,
                          optimizer=args.optimizer, mask_walls=args.mask_walls,

@@ -11,22 +11,38 @@ import jax
 import numpy as np
 
 from jgppn.models.common import compute_dtype
-from jgppn.models.config import PlannerConfig
+from jgppn.models.config import PlannerConfig, resolve_impl
 from jgppn.models.gppn import GPPN
 from jgppn.models.hypervin import HyperVIN
+from jgppn.models.reference import ReferenceGPPN, ReferenceHyperVIN, ReferenceVIN
 from jgppn.models.vin import VIN
 
 
 def make_planner(config: PlannerConfig) -> nn.Module:
-    """The Flax module that ``config`` describes."""
+    """The Flax module that ``config`` describes.
+
+    ``config.impl`` "reference" builds the plain modules of :mod:`jgppn.models.reference`
+    (same parameters; they ignore ``unroll`` and ``remat``, speed and memory only); any
+    other value is passed to the optimised module, which resolves "auto" for the backend it
+    is traced on (:func:`resolve_impl`). Hyper-VIN has one optimised form, so only
+    "reference" changes it.
+    """
+    if config.impl == "reference":
+        plain = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
+                     k=config.k, f=config.f, l_h=config.l_h, dtype=compute_dtype(config.dtype))
+        if config.model == "vin":
+            return ReferenceVIN(l_q=config.l_q, **plain)
+        if config.model == "hypervin":
+            return ReferenceHyperVIN(l_q=config.l_q, **plain)
+        return ReferenceGPPN(gate=config.gppn_gate, **plain)
     common = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
                   k=config.k, f=config.f, l_h=config.l_h, dtype=compute_dtype(config.dtype),
                   unroll=config.unroll, remat=config.remat)
     if config.model == "vin":
-        return VIN(l_q=config.l_q, **common)
+        return VIN(l_q=config.l_q, impl=config.impl, **common)
     if config.model == "hypervin":
         return HyperVIN(l_q=config.l_q, **common)
-    return GPPN(gate=config.gppn_gate, **common)
+    return GPPN(gate=config.gppn_gate, impl=config.impl, **common)
 
 
 def count_params(params) -> int:
@@ -34,4 +50,5 @@ def count_params(params) -> int:
     return int(sum(np.prod(leaf.shape, dtype=np.int64) for leaf in jax.tree.leaves(params)))
 
 
-__all__ = ["GPPN", "VIN", "HyperVIN", "PlannerConfig", "count_params", "make_planner"]
+__all__ = ["GPPN", "VIN", "HyperVIN", "PlannerConfig", "ReferenceGPPN", "ReferenceHyperVIN",
+           "ReferenceVIN", "count_params", "make_planner", "resolve_impl"]

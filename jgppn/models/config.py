@@ -10,6 +10,11 @@ from jgppn.models.remat import check_remat
 MODELS = ("vin", "gppn", "hypervin")
 GATES = ("single", "full")
 DTYPES = ("float32", "bfloat16")
+# How the planners compute (same maths, same parameters; speed and memory only):
+IMPLS = ("auto", "custom", "conv", "autodiff", "reference")
+# The form "auto" becomes on each backend; any backend not named here gets AUTO_IMPL_DEFAULT.
+AUTO_IMPL = {"cpu": "custom"}
+AUTO_IMPL_DEFAULT = "conv"
 
 
 @dataclass(frozen=True)
@@ -31,6 +36,27 @@ class PlannerConfig:
     - ``remat``: rematerialise the recurrence in the backward pass (memory only; same logits
       and gradients): 0 off, n ≥ 1 checkpoint every n recurrent steps, -1 every round(√K)
       steps (see :mod:`jgppn.models.remat` and each model's docstring).
+    - ``impl``: how the recurrence is computed; the same maths and the same parameters, so
+      logits and gradients agree to float32 rounding (speed and memory only):
+
+      - "custom": F×F convolutions as patch matmuls (GPPN's single gate: one fused matmul of h
+        with ``[w_hh | taps of conv_x]``, then a shifted sum), hand-written backward passes
+        for GPPN's single gate and VIN. The fast form on CPU, where XLA runs a convolution's
+        kernel gradient inside a loop as a naive convolution.
+      - "conv": the recurrent convolutions by ``lax.conv_general_dilated`` (cuDNN on GPU,
+        the MXU's native op on TPU), differentiated by JAX.
+      - "autodiff": the "custom" forward, differentiated by JAX (a check of the hand-written
+        backward passes).
+      - "reference": the plain modules of :mod:`jgppn.models.reference` (``lax.conv``
+        everywhere, the textbook LSTM cell), for checking the others; slow.
+      - "auto" (default): chosen per backend when the model is traced (:func:`resolve_impl`):
+        "custom" on CPU, "conv" on GPU and TPU. "conv" there is a judgement, not a
+        measurement: the recurrent convs are convolutions that cuDNN/XLA:TPU run natively,
+        and "custom"'s fused matmul and hand-written backward were tuned against XLA:CPU
+        only; the device benchmark (``experiments/bench_models.py``) times both.
+
+      Hyper-VIN has one optimised form (its per-cell kernels are not a convolution), so every
+      value but "reference" runs the same code for it.
     """
 
     model: str = "gppn"
@@ -43,6 +69,7 @@ class PlannerConfig:
     dtype: str = "float32"
     unroll: int = 1
     remat: int = 0
+    impl: str = "auto"
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -62,6 +89,8 @@ class PlannerConfig:
             raise ValueError(f"unknown gppn_gate {self.gppn_gate!r}; expected one of {GATES}")
         if self.dtype not in DTYPES:
             raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {DTYPES}")
+        if self.impl not in IMPLS:
+            raise ValueError(f"unknown impl {self.impl!r}; expected one of {IMPLS}")
 
     @property
     def cell_width(self) -> int:
@@ -85,3 +114,37 @@ class PlannerConfig:
     def num_orientations(self) -> int:
         """O, the mechanism's number of orientations."""
         return get_mechanism(self.mechanism).num_orientations
+
+
+def impl_for_backend(impl: str, backend: str | None = None) -> str:
+    """The concrete form ("custom", "conv", "autodiff" or "reference") that ``impl`` names on
+    ``backend`` ("cpu", "gpu", "tpu", ...; None: ``jax.default_backend()``, i.e. where the
+    model is being traced). Only "auto" depends on the backend (see :data:`AUTO_IMPL`)."""
+    if impl not in IMPLS:
+        raise ValueError(f"unknown impl {impl!r}; expected one of {IMPLS}")
+    if impl != "auto":
+        return impl
+    if backend is None:
+        import jax  # here, so that building and checking configs never touches JAX
+
+        backend = jax.default_backend()
+    return AUTO_IMPL.get(backend, AUTO_IMPL_DEFAULT)
+
+
+def resolve_impl(config: PlannerConfig, backend: str | None = None) -> str:
+    """The form ``config.impl`` runs as on ``backend`` (None: the default backend), e.g.
+    ``resolve_impl(PlannerConfig(), "gpu") == "conv"``; pass the result as ``impl`` to run a
+    backend's choice elsewhere (``dataclasses.replace(config, impl=resolve_impl(config,
+    "gpu"))`` on CPU)."""
+    return impl_for_backend(config.impl, backend)
+
+
+def module_impl(impl: str, backend: str | None = None) -> str:
+    """:func:`impl_for_backend` for the optimised modules (GPPN, VIN), which run "custom",
+    "conv" and "autodiff"; "reference" is the separate modules of
+    :mod:`jgppn.models.reference`, which ``make_planner`` builds."""
+    impl = impl_for_backend(impl, backend)
+    if impl == "reference":
+        raise ValueError("impl 'reference' is the modules of jgppn.models.reference; build them "
+                         "with make_planner(PlannerConfig(impl='reference'))")
+    return impl

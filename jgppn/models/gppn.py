@@ -27,6 +27,7 @@ import numpy as np
 from jgppn.models.common import (
     Conv,
     conv2d,
+    conv2d_lax,
     conv2d_pair,
     dense,
     planner_inputs,
@@ -35,6 +36,7 @@ from jgppn.models.common import (
     to_logits,
     uniform_init,
 )
+from jgppn.models.config import module_impl
 from jgppn.models.remat import checkpointed_steps, segment_length
 
 
@@ -274,12 +276,17 @@ class GPPN(nn.Module):
 
     With ``return_intermediates=True`` also returns ``{"h": [K,B,S,S,l_h]}`` (float32, h0 first).
 
-    ``impl`` picks how the single gate's recurrence is computed (same maths, speed only):
-    "custom" (default): the one-channel F×F conv shares a matmul with ``h·w_hh`` (per-tap
-    projections, then a shifted sum) and the backward pass is hand-written;
-    "autodiff": the same forward, differentiated by JAX; "conv": the textbook form
-    (``lax.conv`` for x plus a separate ``h·w_hh`` dot), differentiated by JAX.
-    The full gate always uses ``lax.conv`` and autodiff.
+    ``impl`` picks how the recurrence is computed (same maths, speed only; see
+    ``PlannerConfig.impl``): "auto" (default) is "custom" on CPU and "conv" elsewhere
+    (:func:`~jgppn.models.config.resolve_impl`, at trace time). Single gate: "custom": the
+    one-channel F×F conv shares a matmul with ``h·w_hh`` (per-tap projections, then a shifted
+    sum) and the backward pass is hand-written; "autodiff": the same forward, differentiated
+    by JAX; "conv": the textbook form (``lax.conv_general_dilated`` for x plus a separate
+    ``h·w_hh`` dot), differentiated by JAX. Full gate (always differentiated by JAX): the
+    F×F gate conv as a patch matmul (:func:`~jgppn.models.common.conv2d`) for "custom" and
+    "autodiff", by ``lax.conv_general_dilated`` for "conv". The stem (a composed conv pair)
+    and the 1×1 policy are the same in every form. "reference" is
+    :class:`jgppn.models.reference.ReferenceGPPN`, which ``make_planner`` builds.
 
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 updates
     as segments of n (the last one shorter when n does not divide K−1), each under
@@ -299,7 +306,7 @@ class GPPN(nn.Module):
     gate: str = "single"
     dtype: jnp.dtype = jnp.float32
     unroll: int = 1
-    impl: str = "custom"
+    impl: str = "auto"
     remat: int = 0
 
     @nn.compact
@@ -332,15 +339,14 @@ class GPPN(nn.Module):
         f, lh, dt, steps = self.f, self.l_h, self.dtype, self.k - 1
         k_x, b_x = Conv(1, f, lh, name="conv_x").weights()
         w_ih, w_hh, b_ih, b_hh = LSTMParams(1, lh, name="lstm")()
-        if self.impl not in ("custom", "autodiff", "conv"):
-            raise ValueError(f"unknown impl {self.impl!r}; expected custom, autodiff or conv")
+        impl = module_impl(self.impl)
         if steps == 0:
             return h0, None
-        if self.impl == "conv":
+        if impl == "conv":
             w_hh, k_x = w_hh.astype(dt), k_x.astype(dt)
 
             def project(h):
-                x = conv2d(h.reshape(*grid, lh), k_x).reshape(-1, 1) + b_x
+                x = conv2d_lax(h.reshape(*grid, lh), k_x).reshape(-1, 1) + b_x
                 return dense(h, w_hh), x
 
             def cell(proj, c):
@@ -355,7 +361,7 @@ class GPPN(nn.Module):
             (h, _), saved = _recurrence_fwd(h0, c0, wts, steps, grid, dt, self.unroll)
             (*_, augs), (*_, aug_last), _, _ = saved  # augs hold h0..h_{K-2} transposed
             return h, jnp.swapaxes(jnp.concatenate([augs, aug_last[None]])[1:, :lh], 1, 2)
-        if self.impl == "custom":
+        if impl == "custom":
             def run(hc, n):
                 return single_gate_recurrence(*hc, wts, n, grid, dt, self.unroll)
 
@@ -376,11 +382,12 @@ class GPPN(nn.Module):
         lh, dt = self.l_h, self.dtype
         k_g, b_g = Conv(4 * lh, self.f, lh, name="gates").weights()
         k_g = k_g.astype(dt)
+        conv = conv2d_lax if module_impl(self.impl) == "conv" else conv2d
         if self.k == 1:
             return h0, None
 
         def project(h):
-            return conv2d(h.reshape(*grid, lh), k_g).reshape(-1, 4 * lh) + b_g
+            return conv(h.reshape(*grid, lh), k_g).reshape(-1, 4 * lh) + b_g
 
         def cell(pre, c):
             return lstm_update(pre, c, dt)

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from jgppn.models.common import (
     Conv,
-    conv2d,
+    conv2d_lax,
     conv2d_pair,
     dense,
     extract_patches,
@@ -32,6 +32,7 @@ from jgppn.models.common import (
     to_logits,
     torch_init,
 )
+from jgppn.models.config import module_impl
 from jgppn.models.remat import checkpointed_steps, segment_length
 
 
@@ -149,9 +150,13 @@ class VIN(nn.Module):
 
     With ``return_intermediates=True`` also returns ``{"v": [K,B,O,S,S]}`` (float32).
 
-    ``impl`` (same maths, speed only): "custom" (default) computes each conv as patches·kernel
-    and back-propagates through the max by hand (sparse); "autodiff" is the same forward
-    differentiated by JAX; "conv" is the textbook ``lax.conv`` form, differentiated by JAX.
+    ``impl`` (same maths, speed only; see ``PlannerConfig.impl``): "custom" computes each conv
+    as patches·kernel and back-propagates through the max by hand (sparse); "autodiff" is the
+    same forward differentiated by JAX; "conv" is the textbook form, each q-conv by
+    ``lax.conv_general_dilated``, differentiated by JAX; "auto" (default) is "custom" on CPU
+    and "conv" elsewhere (:func:`~jgppn.models.config.resolve_impl`, at trace time). The stem
+    (a composed conv pair) and the 1×1 policy are the same in every form. "reference" is
+    :class:`jgppn.models.reference.ReferenceVIN`, which ``make_planner`` builds.
 
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
     updates as segments of n (the last one shorter when n does not divide K−1), each under
@@ -170,7 +175,7 @@ class VIN(nn.Module):
     l_q: int = 600
     dtype: jnp.dtype = jnp.float32
     unroll: int = 1
-    impl: str = "custom"
+    impl: str = "auto"
     remat: int = 0
 
     @nn.compact
@@ -184,9 +189,10 @@ class VIN(nn.Module):
         wq = self.param("q", torch_init(o * f * f), (f, f, o, cq)).astype(dt)
         w = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq)).astype(dt)
 
-        if self.impl == "conv":
+        impl = module_impl(self.impl)
+        if impl == "conv":
             q, vs = self._conv_recurrence(r.astype(dt), wq, w, return_intermediates)
-        elif self.impl in ("custom", "autodiff"):
+        else:  # "custom" or "autodiff"
             pr = _patches(r.reshape(-1, o), grid, f, dt)
             wq, w = wq.reshape(-1, cq), w.reshape(-1, cq)
             args = (pr, wq, w, self.k, grid, f, o, self.unroll)
@@ -199,8 +205,6 @@ class VIN(nn.Module):
                 q, vs = value_recurrence(*args), None
             q = q.reshape(*grid, cq)
             vs = None if vs is None else vs.reshape(self.k, *grid, o)
-        else:
-            raise ValueError(f"unknown impl {self.impl!r}; expected custom, autodiff or conv")
         pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
         logits = to_logits(pi(q), self.num_actions, o)
         if not return_intermediates:
@@ -210,10 +214,10 @@ class VIN(nn.Module):
     def _conv_recurrence(self, r, wq, w, keep):
         """Textbook form with ``lax.conv``: -> (final q [B,S,S,l_q·O], v maps or None)."""
         o = self.num_orientations
-        q_r = conv2d(r, wq)  # fixed over iterations
+        q_r = conv2d_lax(r, wq)  # fixed over iterations
 
         def body(v, _):
-            v_next = channel_max(q_r + conv2d(v.astype(self.dtype), w), o)
+            v_next = channel_max(q_r + conv2d_lax(v.astype(self.dtype), w), o)
             return v_next, (v_next if keep else None)
 
         v1 = channel_max(q_r, o)
@@ -224,5 +228,5 @@ class VIN(nn.Module):
                 return jax.lax.scan(body, v, None, length=n, unroll=self.unroll)[0]
 
             v = checkpointed_steps(run, v1, self.k - 1, segment_length(self.remat, self.k))
-        q = q_r + conv2d(v.astype(self.dtype), w)
+        q = q_r + conv2d_lax(v.astype(self.dtype), w)
         return q, (jnp.concatenate([v1[None], vs], axis=0) if keep else None)
