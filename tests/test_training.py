@@ -148,9 +148,11 @@ def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tm
     with pytest.raises(RunError, match="was started with seed=0, now 1"):
         fit(CONFIG, dataset, 1, tmp_path / "killed", HParams(learning_rate=3e-3),
             progress=False, resume=True)
-    # a run started before a field existed (here micro_batch) resumes with its default
+    # a run started before a field existed (here micro_batch, planner.impl) resumes with its
+    # default
     stored = json.loads((tmp_path / "killed" / "config.json").read_text())
     del stored["config"]["micro_batch"]
+    del stored["config"]["planner"]["impl"]
     (tmp_path / "killed" / "config.json").write_text(json.dumps(stored))
     resumed = fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
                   progress=False, resume=True)
