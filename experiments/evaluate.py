@@ -1,6 +1,12 @@
 """Re-evaluate a saved run's selected model on any dataset (either file layout).
 
     python -m experiments.evaluate RUN_DIR [--data PATH] [--splits valid,test]
+
+or a model trained with the authors' PyTorch code (their ``.pth``, or its state_dict's arrays
+as ``.npz``; see :mod:`jgppn.torch_checkpoint`), with the planner sizes it was trained with:
+
+    python -m experiments.evaluate --torch-checkpoint FILE.pth --model gppn --mechanism news \
+        --k 20 --f 9 [--l-h 150] [--l-q 600] [--torch-key best_model|model] --data DATA.npz
 """
 
 from __future__ import annotations
@@ -10,8 +16,10 @@ import json
 import sys
 
 from jgppn.data import load_dataset
+from jgppn.models import PlannerConfig
 from jgppn.run import load_run, restore_best_params
-from jgppn.training import jit_evaluate, split_arrays
+from jgppn.torch_checkpoint import CHECKPOINT_KEYS, load_params
+from jgppn.training import TrainConfig, jit_evaluate, split_arrays
 
 
 def evaluate_run(run_dir: str, data: str | None = None, splits=("train", "valid", "test")):
@@ -34,6 +42,40 @@ def evaluate_run(run_dir: str, data: str | None = None, splits=("train", "valid"
     return results
 
 
+def evaluate_torch_checkpoint(checkpoint: str, planner: PlannerConfig, data: str,
+                              splits=("train", "valid", "test"), key: str = "best_model"):
+    """:func:`evaluate_run`'s results for a model trained with the authors' PyTorch code.
+
+    ``checkpoint``: their ``.pth`` (entry ``key``) or the state_dict's arrays as ``.npz``;
+    ``planner``: the sizes it was trained with (a mismatch is an error naming the tensor).
+    """
+    dataset = load_dataset(data, mechanism=planner.mechanism)
+    config = TrainConfig(planner=planner)
+    params = load_params(checkpoint, planner, key)
+    results = {"data": data, "size": dataset.size, "checkpoint": checkpoint,
+               "torch_key": key if not checkpoint.endswith(".npz") else None}
+    for name in splits:
+        if len(dataset.split(name)) == 0:
+            continue
+        split = split_arrays(dataset.mechanism, dataset.split(name))
+        results[name] = split_result(config, params, split)
+    return results
+
+
+_PLANNER_FLAGS = ("model", "mechanism", "k", "f", "l_h", "l_q", "torch_key")
+
+
+def _torch_planner(args) -> PlannerConfig:
+    """The PlannerConfig of the --torch-checkpoint flags (ValueError naming a missing one)."""
+    for name in ("model", "mechanism", "k", "f", "data"):
+        if getattr(args, name) is None:
+            raise ValueError(f"--torch-checkpoint needs --{name}")
+    sizes = {name: getattr(args, name) for name in ("l_h", "l_q")
+             if getattr(args, name) is not None}
+    return PlannerConfig(model=args.model, mechanism=args.mechanism, k=args.k, f=args.f,
+                         **sizes)
+
+
 def split_result(config, params, split) -> dict:
     """``{"loss", "opt", "suc", "spl", "mazes"}`` of ``params`` on one split's arrays."""
     loss, opt, suc, spl = (float(v) for v in jit_evaluate(config, params, split))
@@ -50,13 +92,39 @@ def split_line(name: str, r: dict) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.evaluate",
                                      description=__doc__.split("\n")[0])
-    parser.add_argument("run_dir")
+    parser.add_argument("run_dir", nargs="?")
     parser.add_argument("--data", help="dataset file (default: the run's own)")
     parser.add_argument("--splits", default="train,valid,test")
+    torch_args = parser.add_argument_group(
+        "a model trained with the authors' PyTorch code (instead of RUN_DIR)")
+    torch_args.add_argument("--torch-checkpoint", metavar="FILE",
+                            help="their .pth, or its state_dict's arrays as .npz")
+    torch_args.add_argument("--model", choices=("vin", "gppn"))
+    torch_args.add_argument("--mechanism")
+    torch_args.add_argument("--k", type=int)
+    torch_args.add_argument("--f", type=int)
+    torch_args.add_argument("--l-h", type=int, help="default 150")
+    torch_args.add_argument("--l-q", type=int, help="VIN only; default 600")
+    torch_args.add_argument("--torch-key", choices=CHECKPOINT_KEYS,
+                            help="the .pth entry to read (default best_model)")
     args = parser.parse_args(argv)
+    splits = tuple(args.splits.split(","))
     try:
-        results = evaluate_run(args.run_dir, args.data, tuple(args.splits.split(",")))
-    except ValueError as err:
+        if args.torch_checkpoint is None:
+            given = [n for n in _PLANNER_FLAGS if getattr(args, n) is not None]
+            if given:
+                raise ValueError(f"--{given[0].replace('_', '-')} goes with "
+                                 "--torch-checkpoint")
+            if args.run_dir is None:
+                raise ValueError("pass a run directory or --torch-checkpoint FILE")
+            results = evaluate_run(args.run_dir, args.data, splits)
+        elif args.run_dir is not None:
+            raise ValueError("pass a run directory or --torch-checkpoint, not both")
+        else:
+            results = evaluate_torch_checkpoint(args.torch_checkpoint, _torch_planner(args),
+                                                args.data, splits,
+                                                args.torch_key or "best_model")
+    except (ValueError, ModuleNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for name in args.splits.split(","):

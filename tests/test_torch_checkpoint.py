@@ -174,7 +174,8 @@ def test_npz_files_and_their_errors(tmp_path):
         np.testing.assert_array_equal(read[key], value)
     params = load_params(path, config)
     np.testing.assert_array_equal(params["q"], params_from_state_dict(state, config)["q"])
-    with pytest.raises(StateDictError, match=r"vin\.npz: state_dict\['w'\] has shape \(24, 4, 3, 3\)"):
+    with pytest.raises(StateDictError,
+                       match=r"vin\.npz: state_dict\['w'\] has shape \(24, 4, 3, 3\)"):
         load_params(path, PlannerConfig(**{**_kwargs(config), "f": 5}))
     with pytest.raises(StateDictError, match="no such checkpoint file"):
         read_state_dict(tmp_path / "absent.npz")
