@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean
+.PHONY: demo test test-slow lint bench gpu-check gpu-check-dry clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,14 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m experiments.bench_data
+
+# The prepared device check, on a machine whose python already has JAX with CUDA (no venv,
+# nothing installed): results under results_gpu/<device>/ as it goes.
+gpu-check:
+	PYTHONPATH=. $(PYTHON) -m experiments.gpu_check
+
+gpu-check-dry: $(STAMP)
+	$(PY) -m experiments.gpu_check --dry-run --out /tmp/jgppn-gpu-check-dry
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
