@@ -15,8 +15,11 @@ Presets:
 - ``cpu``: train 9x9 (4k mazes, 10 epochs, l_h 32 / l_q 64, VIN (10, 5), GPPN (10, 7),
   NEWS), test 17x17 and 33x33 (200 mazes each, K 19 and 37 when scaled): the 2 shared runs
   plus evaluation, 109 s on 2 cores with those runs cached (measured).
-- ``paper``: train 15x15 (25k, 30 epochs, the paper's best (K, F)), test 27x27 and 49x49
-  (1000 mazes each).
+- ``paper``: train 15x15 (25k, 30 epochs, the paper's best (K, F)), test 28x28 (the
+  paper's large size), 49x49 and 99x99 (1000 mazes each; K scaled: 37, 65 and 132 for K=20).
+
+Planners trained elsewhere (shipped pretrained ones, run directories) are evaluated the same
+way, without training, by ``experiments.generalise``.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import sys
 
 from jgppn import reproduce as rp
 
-TESTS = {"smoke": ((9,), 8), "cpu": ((17, 33), 200), "paper": ((27, 49), 1000)}
+TESTS = {"smoke": ((9,), 8), "cpu": ((17, 33), 200), "paper": ((28, 49, 99), 1000)}
 
 
 def plan(preset, tables):
