@@ -76,7 +76,8 @@ class Cell:
 CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "Table 3/6 VIN NEWS at the paper's best (K, F)"),
-    Cell("gppn", "moore", 30, 7, 8, "Table 6 GPPN Moore at the paper's best (K, F)"),
+    Cell("gppn", "moore", 30, 9, 8,
+         "Table 6 GPPN Moore at the paper's best (K, F): F 7 and 9 tie at 98.8, 9 is bold"),
     Cell("gppn", "diffdrive", 30, 9, 8, "Table 6 GPPN DiffDrive at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 1", seed=1),
     Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 2", seed=2),

@@ -19,17 +19,36 @@ from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
 from jgppn.fileio import atomic_open
 
+REDUCED_NOTE = ("> **A different experiment.** The paper's numbers in parentheses come from its "
+                "own setting (15x15 mazes, 25k training mazes, l_h 150 / l_q 600, 30 epochs), "
+                "not from this preset's. Read this table for directions (which model wins, "
+                "which way K, F, N or the learning rate move %Opt), not for values; the "
+                "conclusions at the top of the report say which directions agree.")
 
-def build_report(results: list[dict], report_dir: str) -> str:
-    """The report's markdown; figure links made relative to ``report_dir``."""
+
+def build_report(results: list[dict], report_dir: str, out_root: str | None = None) -> str:
+    """The report's markdown; figure links made relative to ``report_dir``.
+
+    With ``out_root``: its ``CONCLUSIONS.md`` (the one-screen summary, written by hand as the
+    evidence lands) comes first, then the paper-scale cells of ``out_root/paper-cells/``."""
     results = sorted(results, key=lambda r: (ORDER.index(r["experiment"]) if r["experiment"]
                                              in ORDER else len(ORDER), r["experiment"],
                                              rp.PRESET_RANK.get(r["preset"], 9), r["dir"]))
     lines = ["# jgppn: the paper's tables and figures, reproduced", "",
-             "Each table puts our number next to the paper's (from "
-             "`experiments/paper_tables.json`). The preset says at what scale it ran: "
-             "`paper` is the paper's setting, `cpu` a reduced one (stated in each section), "
-             "`smoke` a pipeline check whose numbers mean nothing.", ""]
+             "The paper's numbers (from `experiments/paper_tables.json`) sit beside ours as "
+             "equals only where the settings match: the `paper` preset and the paper-scale "
+             "cells. A `cpu` table is a reduced experiment (stated in each section) and "
+             "prints the paper's numbers as a reference from another setting; `smoke` is a "
+             "pipeline check whose numbers mean nothing.", ""]
+    conclusions = os.path.join(out_root, "CONCLUSIONS.md") if out_root else None
+    if conclusions and os.path.exists(conclusions):
+        with open(conclusions) as handle:
+            text = handle.read()
+        lines += [re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", text, flags=re.M)
+                  .rstrip(), ""]
+    cells = paper_cells_section(os.path.join(out_root, "paper-cells")) if out_root else ""
+    if cells:
+        lines += [cells, ""]
     if not results:
         return "\n".join(lines + ["No finished results yet: run `python -m experiments."
                                   "run_all --preset cpu` (or single modules) first.", ""])
@@ -42,8 +61,66 @@ def build_report(results: list[dict], report_dir: str) -> str:
         rel = os.path.relpath(r["dir"], report_dir)
         text = re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", text, flags=re.M)
         text = re.sub(r"!\[([^\]]*)\]\(([^)/]+)\)", rf"![\1]({rel}/\2)", text)
+        if r["preset"] != "paper":  # after the title and the preset paragraph
+            parts = text.split("\n\n", 2)
+            at = 2 if len(parts) > 1 and parts[1].startswith("**Preset") else 1
+            text = "\n\n".join([*parts[:at], REDUCED_NOTE, *parts[at:]])
         lines += [text.rstrip(), ""]
     return "\n".join(lines)
+
+
+def paper_cells_section(root: str, tables=None) -> str:
+    """Markdown of the paper-scale cells in ``root`` (``experiments.paper_cells``): one row
+    per cell, finished or still running, beside the paper's Table 3 cell (test %Opt after 30
+    epochs) and, at the paper's best (K, F), its Table 6 epochs to each validation %Opt."""
+    if not os.path.isdir(root):
+        return ""
+    from jgppn.fileio import read_json, read_jsonl
+
+    tables = rp.load_paper_tables() if tables is None else tables
+    rows = []
+    for name in sorted(os.listdir(root)):
+        history_path = os.path.join(root, name, "history.jsonl")
+        if not os.path.exists(history_path):
+            continue
+        config = read_json(os.path.join(root, name, "config.json"))
+        planner, hparams = config["config"]["planner"], config["hparams"]
+        history = read_jsonl(history_path)
+        summary_path = os.path.join(root, name, "summary.json")
+        summary = read_json(summary_path) if os.path.exists(summary_path) else None
+        model, mech, k, f = planner["model"], config["mechanism"], planner["k"], planner["f"]
+        best_kf = rp.paper_best_kf(tables, model, mech) if model != "hypervin" else None
+        curve = [r["val_opt"] for r in history]
+        reach = []
+        for t in (50, 75, 90, 95):
+            ours = next((i + 1 for i, v in enumerate(curve) if v >= t / 100), None)
+            paper = (rp.paper_value(tables, "table:2d-learning-speed", "epochs", model=model,
+                                    mechanism=mech, threshold=t)
+                     if best_kf == (k, f) and hparams["learning_rate"] == 1e-3 else None)
+            reach.append(f"{ours or '--'} ({rp.fmt(paper, 0)})")
+        paper_opt = (rp.paper_value(tables, "table:2d-varying-k-f", model=model, mechanism=mech,
+                                    K=k, F=f) if hparams["learning_rate"] == 1e-3 else None)
+        hours = sum(r["wall_seconds"] for r in history) / 3600
+        status = ("done" if summary else "running") + f" {len(history)}/" \
+            f"{config['config']['epochs']}"
+        test = (f"{100 * summary['test_opt']:.1f} / {100 * summary['test_suc']:.1f}"
+                if summary else "--")
+        rows.append([name, status, f"{hours:.1f}", f"{100 * max(curve):.1f}", test,
+                     rp.fmt(paper_opt), *reach])
+    if not rows:
+        return ""
+    table = rp.markdown_table(
+        ["cell", "epochs", "hours", "best val %Opt", "test %Opt / %Suc", "paper test %Opt",
+         "50%", "75%", "90%", "95%"], rows)
+    return ("## Paper-scale cells\n\n"
+            "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes, l_h 150, "
+            "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
+            "`python -m experiments.paper_cells`), on this 2-core CPU. Test %Opt / %Suc of "
+            "the model selected on validation (finished cells only); paper test %Opt: its "
+            "Table 3 cell, after 30 epochs. The last four columns: epochs until validation "
+            "%Opt first reaches 50/75/90/95% (paper's Table 6 in parentheses, at its best "
+            "(K, F) only; -- not reached in the epochs run). Hours: training epochs' wall "
+            "time, evaluation excluded.\n\n" + table)
 
 
 def main(argv=None) -> int:
@@ -63,7 +140,7 @@ def main(argv=None) -> int:
         return 2
     path = args.report or os.path.join(args.out, "REPORT.md")
     results = [r for r in rp.collect_results(args.out) if r["preset"] in presets]
-    text = build_report(results, os.path.dirname(os.path.abspath(path)))
+    text = build_report(results, os.path.dirname(os.path.abspath(path)), args.out)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_open(path, "w") as handle:
         handle.write(text)

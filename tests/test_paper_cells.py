@@ -1,0 +1,94 @@
+"""Paper-scale cells: their settings are the paper's, their files are published as they
+land, and the report shows them beside the paper's numbers."""
+
+import json
+
+import pytest
+
+from experiments import paper_cells as pc
+from experiments import report
+from jgppn import reproduce as rp
+from jgppn.training import HParams
+
+
+def test_cells_run_at_the_papers_settings():
+    tables = rp.load_paper_tables()
+    for cell in pc.CELLS:
+        config = cell.train_config()
+        assert (config.batch_size, config.optimizer) == (32, "rmsprop")
+        assert (pc.SIZE, pc.TRAIN, pc.VALID, pc.TEST) == (15, 25000, 5000, 5000)
+        hp = cell.hparams()
+        assert hp._replace(learning_rate=1e-3) == HParams()  # decay 0.99, eps 1e-6, clip 40
+        if cell.model == "hypervin":  # Table 9's halved sizes
+            assert (config.planner.l_h, config.planner.l_q, config.planner.f) == (75, 300, 3)
+        else:
+            assert (config.planner.l_h, config.planner.l_q) == (150, 600)
+    first = {(c.model, c.mechanism): (c.k, c.f) for c in pc.CELLS if c.lr == 1e-3}
+    for mech in ("news", "moore", "diffdrive"):  # Table 6's GPPN cells at the best (K, F)
+        assert first["gppn", mech] == rp.paper_best_kf(tables, "gppn", mech)
+    assert pc.CELLS[0].name == "gppn-news-k20-f11"
+    assert {c.name for c in pc.CELLS} >= {"vin-news-k20-f5-lr0.005", "vin-news-k20-f5-lr0.01",
+                                          "vin-news-k20-f5-seed1", "vin-news-k5-f5"}
+
+
+def test_unknown_cell_is_named(capsys):
+    assert pc.main(["--cells", "gppn-news-k99-f1"]) == 2
+    assert "unknown cells ['gppn-news-k99-f1']" in capsys.readouterr().err
+
+
+def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3):
+    run = root / "run" / name
+    run.mkdir(parents=True)
+    record = {"config": {"planner": planner, "epochs": epochs}, "hparams": {
+        "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15}
+    (run / "config.json").write_text(json.dumps(record))
+    (run / "history.jsonl").write_text("".join(
+        json.dumps({"epoch": i + 1, "val_opt": v, "wall_seconds": 1800.0}) + "\n"
+        for i, v in enumerate(curve)))
+    if summary:
+        (run / "summary.json").write_text(json.dumps(summary))
+    pc.publish(str(run), str(root / "results" / name))
+    return root / "results" / name
+
+
+def test_publish_and_the_report_section(tmp_path):
+    gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11}
+    done = _fake_cell(tmp_path, "gppn-news-k20-f11", gppn, 2, [0.8, 0.93],
+                      {"test_opt": 0.95, "test_suc": 0.96})
+    assert sorted(p.name for p in done.iterdir()) == ["config.json", "history.jsonl",
+                                                      "summary.json"]
+    vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
+    running = _fake_cell(tmp_path, "vin-news-k20-f5", vin, 30, [0.4])
+    assert not (running / "summary.json").exists()
+    assert pc.is_finished(pc.CELLS_BY_NAME["gppn-news-k20-f11"], str(tmp_path / "results"))
+    assert not pc.is_finished(pc.CELLS_BY_NAME["vin-news-k20-f5"], str(tmp_path / "results"))
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
+    # GPPN NEWS K=20 F=11: Table 3 says 99.2; Table 6 says 1/1/3/5 epochs
+    assert rows["gppn-news-k20-f11"] == ["done 2/2", "1.0", "93.0", "95.0 / 96.0", "99.2",
+                                         "1 (1)", "1 (1)", "2 (3)", "-- (5)"]
+    # VIN NEWS K=20 F=5: Table 3 93.9; Table 6 1/6/17/-- (never reached)
+    assert rows["vin-news-k20-f5"] == ["running 1/30", "0.5", "40.0", "--", "93.9",
+                                       "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
+
+
+def test_reduced_presets_are_labelled_in_the_report(tmp_path):
+    table = tmp_path / "2d-varying-k" / "cpu"
+    table.mkdir(parents=True)
+    (table / "table.md").write_text("# Table 2\n\n**Preset: `cpu`.** note\n\n| a |\n|---|\n")
+    (table / "result.json").write_text(json.dumps({"experiment": "2d-varying-k",
+                                                   "title": "Table 2", "preset": "cpu"}))
+    (tmp_path / "CONCLUSIONS.md").write_text("# Conclusions\n\nGPPN wins.\n")
+    assert report.main(["--out", str(tmp_path)]) == 0
+    text = (tmp_path / "REPORT.md").read_text()
+    assert text.index("GPPN wins.") < text.index("## Table 2")
+    assert text.index("**Preset: `cpu`.**") < text.index("A different experiment")
+    assert text.index("A different experiment") < text.index("| a |")
+
+
+@pytest.mark.parametrize("argv", [["--list"]])
+def test_list_marks_finished_cells(tmp_path, capsys, argv):
+    assert pc.main([*argv, "--results", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(pc.CELLS) and all(line.startswith("todo") for line in lines)
