@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from dataclasses import dataclass
@@ -50,7 +49,6 @@ MODELS = ("vin", "gppn")
 LABELS = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive", "vin": "VIN",
           "gppn": "GPPN"}
 PAPER_K = 30
-TABLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "paper_tables.json")
 
 
 @dataclass(frozen=True)
@@ -94,8 +92,9 @@ PRESETS = {
 
 
 def paper_table() -> dict:
-    with open(TABLES) as handle:
-        return json.load(handle)["tables"]
+    from jgppn.reproduce import load_paper_tables
+
+    return load_paper_tables()
 
 
 def best_f(model: str, mechanism: str, k: int = PAPER_K) -> int:

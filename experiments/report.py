@@ -35,7 +35,7 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
                                              in ORDER else len(ORDER), r["experiment"],
                                              rp.PRESET_RANK.get(r["preset"], 9), r["dir"]))
     lines = ["# jgppn: the paper's tables and figures, reproduced", "",
-             "The paper's numbers (from `experiments/paper_tables.json`) sit beside ours as "
+             "The paper's numbers (from `jgppn/paper_tables.json`) sit beside ours as "
              "equals only where the settings match: the `paper` preset and the paper-scale "
              "cells. A `cpu` table is a reduced experiment (stated in each section) and "
              "prints the paper's numbers as a reference from another setting; `smoke` is a "

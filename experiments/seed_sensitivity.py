@@ -49,14 +49,10 @@ PAPER_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
 
 
 def paper_tables() -> dict:
-    """The paper's tables: experiments/paper_tables.json, else the shared reference copy."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    for path in (os.path.join(here, "paper_tables.json"),
-                 os.path.join(here, "..", "..", "shared", "reference", "paper_tables.json")):
-        if os.path.exists(path):
-            with open(path) as handle:
-                return json.load(handle)["tables"]
-    return {}
+    """The paper's tables (the package data ``jgppn/paper_tables.json``)."""
+    from jgppn.reproduce import load_paper_tables
+
+    return load_paper_tables()
 
 
 def best_f(tables: dict, model: str, k: int, mechanism: str) -> int:

@@ -11,7 +11,7 @@ The pipeline every ``experiments.<table>`` module runs (:func:`run_experiment`):
    training (Tables 1-3 and the two K x F figures; train size, learning speed and maze size
    at the best setting) share one set of runs.
 3. **render** ``(Outcome, Plan, tables) -> Rendered``: markdown with every cell next to the
-   paper's value from ``experiments/paper_tables.json``, the cells as JSON, matplotlib figures.
+   paper's value from ``jgppn/paper_tables.json``, the cells as JSON, matplotlib figures.
 4. **write** (atomically) ``OUT/<name>/<preset>/``: ``result.json`` (preset, note, raw rows,
    cells), ``table.md`` and the PNGs; :func:`collect_results` reads them back for the report.
 
@@ -38,8 +38,6 @@ PRESETS = ("smoke", "cpu", "paper")
 PRESET_RANK = {"paper": 0, "cpu": 1, "smoke": 2}
 MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
 MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
-PAPER_TABLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                            "experiments", "paper_tables.json")
 
 
 class ReproduceError(ValueError):
@@ -48,13 +46,21 @@ class ReproduceError(ValueError):
 
 # ----------------------------------------------------------------------------- paper values
 
-def load_paper_tables(path: str | os.PathLike = PAPER_TABLES) -> dict:
-    """The ``tables`` mapping of a paper_tables.json file."""
+def load_paper_tables(path: str | os.PathLike | None = None) -> dict:
+    """The ``tables`` mapping of a paper_tables.json file (default: the package's own copy,
+    ``jgppn/paper_tables.json``, read as package data)."""
     try:
-        with open(path) as handle:
-            return json.load(handle)["tables"]
+        if path is None:
+            from importlib import resources
+
+            text = resources.files("jgppn").joinpath("paper_tables.json").read_text()
+        else:
+            with open(path) as handle:
+                text = handle.read()
+        return json.loads(text)["tables"]
     except (OSError, json.JSONDecodeError, KeyError) as err:
-        raise ReproduceError(f"cannot read the paper's tables from {path}: {err}") from None
+        where = path or "the package data jgppn/paper_tables.json"
+        raise ReproduceError(f"cannot read the paper's tables from {where}: {err}") from None
 
 
 def paper_rows(tables: Mapping, key: str, **match) -> list[dict]:
