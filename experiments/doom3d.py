@@ -184,7 +184,9 @@ def markdown(preset: Preset, rows: list[dict]) -> str:
     lines = [
         f"# 3D ViZDoom mazes (paper Table 8), preset `{preset.name}`",
         "",
-        f"Ours (paper) in percent. Reduction from the paper: {preset.reduction}.",
+        f"**Preset: `{preset.name}`.** Reduction from the paper: {preset.reduction}.",
+        "",
+        "Ours (paper) in percent.",
         f"Settings: {preset.size}×{preset.size} mazes, {preset.image_size}×"
         f"{preset.image_size} images, {preset.num_train}/{preset.num_valid}/"
         f"{preset.num_test} mazes, K={preset.k}, lr {preset.learning_rate:g}, "
@@ -208,9 +210,30 @@ def markdown(preset: Preset, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+EXPERIMENT = "3d-results"  # its directory under a results root, as the 2D tables have
+TITLE = "3D ViZDoom mazes (the paper's 3D table)"
+
+
+def write_report_files(preset: Preset, rows: list[dict], results_root: str) -> str:
+    """``results_root/3d-results/<preset>/result.json`` and ``table.md``, in the layout of
+    the 2D tables, so that ``experiments.report`` gathers the 3D table with them."""
+    from jgppn.fileio import atomic_open, write_json
+
+    out_dir = os.path.join(results_root, EXPERIMENT, preset.name)
+    cells = [{k: v for k, v in r.items() if k != "summary"} for r in rows]
+    write_json(os.path.join(out_dir, "result.json"), {
+        "experiment": EXPERIMENT, "title": TITLE, "preset": preset.name,
+        "note": f"{preset.name} preset: {preset.reduction}",
+        "settings": dataclasses.asdict(preset), "cells": cells, "rows": cells})
+    with atomic_open(os.path.join(out_dir, "table.md"), "w") as handle:
+        handle.write(markdown(preset, rows))
+    return out_dir
+
+
 def run(preset: Preset, out: str, data_root: str, seed: int = 0, progress: bool = True,
-        workers: int | None = None) -> list[dict]:
-    """Every cell of ``preset``; writes ``{out}/{name}.md`` / ``.json``; returns the rows."""
+        workers: int | None = None, results_root: str | None = None) -> list[dict]:
+    """Every cell of ``preset``; writes ``{out}/{name}.md`` / ``.json`` (and, with
+    ``results_root``, the report's files: :func:`write_report_files`); returns the rows."""
     from jgppn.doom import build_doom_dataset
     from jgppn.fileio import atomic_open, write_json
 
@@ -229,6 +252,8 @@ def run(preset: Preset, out: str, data_root: str, seed: int = 0, progress: bool 
                        {"preset": dataclasses.asdict(preset), "rows": rows})
             with atomic_open(os.path.join(out, f"{preset.name}.md"), "w") as handle:
                 handle.write(markdown(preset, rows))
+            if results_root is not None:
+                write_report_files(preset, rows, results_root)
     return rows
 
 
@@ -243,6 +268,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="data and training seed")
     parser.add_argument("--workers", type=int, default=None, help="render processes")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--results", help="a results root (as experiments.run_all's --out): "
+                        "also write its 3d-results/<preset>/result.json and table.md")
     args = parser.parse_args(argv)
     preset = PRESETS[args.preset]
     try:
@@ -254,7 +281,8 @@ def main(argv=None) -> int:
                 if bad or not chosen:
                     raise ValueError(f"--{name} must be a subset of {','.join(allowed)}")
                 preset = dataclasses.replace(preset, **{name: chosen})
-        run(preset, args.out, args.data_dir, args.seed, not args.quiet, args.workers)
+        run(preset, args.out, args.data_dir, args.seed, not args.quiet, args.workers,
+            args.results)
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -6,7 +6,8 @@
 Order: Table 3 (K x F; its runs also give Tables 1, 2 and Figures 2, 3), Table 2, Table 1,
 Table 5 (seed variance), Table 6 (learning speed), Table 7 (maze size), Table 4 (dataset
 size), Figure 2, Figure 3, Table 8 (learning rates), Table 9 (Hyper-VIN, value iteration),
-size generalisation, and with ``--seeds-beyond N`` (default 32 on an accelerator, 0 on CPU)
+size generalisation, the 3D ViZDoom table (``experiments.doom3d``: its rendered datasets
+under ``--data-dir``/doom3d), and with ``--seeds-beyond N`` (default 32 on an accelerator, 0 on CPU)
 Table 5 again with N seeds. Every table resumes: rerun the same command after an
 interruption and finished cells are skipped. A table that fails is reported and the others
 go on; the exit status is 1 if any failed.
@@ -20,6 +21,7 @@ one at a time, and ``--preset paper`` is refused without ``--force`` (weeks of C
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import time
 
@@ -31,7 +33,8 @@ STEPS = (("2d-varying-k-f", "varying_k_f"), ("2d-varying-k", "varying_k"),
          ("2d-varying-train-size", "train_size"), ("sensitivity", "sensitivity"),
          ("stability", "stability"), ("lr", "lr"), ("hypervin", "hypervin"),
          ("size-generalisation", "size_generalisation"))
-NAMES = tuple(name for name, _ in STEPS)
+DOOM = "3d-results"  # the 3D table (experiments.doom3d), run after the 2D ones
+NAMES = tuple(name for name, _ in STEPS) + (DOOM,)
 
 
 def device_plan(devices) -> dict:
@@ -93,12 +96,21 @@ def main(argv=None) -> int:
             if (not only or name in only) and name not in skip]
     if beyond and (not only or "variance" in only) and "variance" not in skip:
         todo.append(("variance", "variance", ["--seeds", str(beyond)]))
+    if (not only or DOOM in only) and DOOM not in skip:
+        todo.append((DOOM, "doom3d", None))
     failed = []
     for name, module, extra in todo:
+        if extra is None:  # the 3D table: its own command line, its run directories inside
+            extra = []     # the results root, its rendered datasets under data-dir/doom3d
+            argv = ["--preset", args.preset, "--out", os.path.join(args.out, DOOM),
+                    "--data-dir", os.path.join(args.data_dir, "doom3d"), "--results",
+                    args.out] + (["--quiet"] if args.quiet else [])
+        else:
+            argv = common + extra
         print(f"=== {name} ({args.preset}{' ' + ' '.join(extra) if extra else ''})", flush=True)
         tic = time.perf_counter()
         try:
-            code = importlib.import_module(f"experiments.{module}").main(common + extra)
+            code = importlib.import_module(f"experiments.{module}").main(argv)
         except Exception as err:  # one broken table must not stop the others
             print(f"error: {name}: {type(err).__name__}: {err}", file=sys.stderr)
             code = 1

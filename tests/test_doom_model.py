@@ -353,9 +353,19 @@ def test_smoke_preset_runs_end_to_end(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)  # ViZDoom writes _vizdoom.ini into the working directory
     assert doom3d.main(["--preset", "smoke", "--models", "vin", "--out", "res",
-                        "--data-dir", "data", "--quiet"]) == 0
+                        "--data-dir", "data", "--quiet", "--results", "results"]) == 0
     with open(tmp_path / "res" / "smoke.json") as handle:
         rows = json.load(handle)["rows"]
+    # the report's layout, as the 2D tables write it, so experiments.report gathers it
+    report_dir = tmp_path / "results" / "3d-results" / "smoke"
+    result = json.loads((report_dir / "result.json").read_text())
+    assert (result["experiment"], result["preset"]) == ("3d-results", "smoke")
+    assert [c["ours"] for c in result["cells"]] == [r["ours"] for r in rows]
+    assert (report_dir / "table.md").read_text() == (tmp_path / "res" / "smoke.md").read_text()
+    from experiments import report
+
+    assert report.main(["--out", str(tmp_path / "results")]) == 0
+    assert "3D ViZDoom mazes" in (tmp_path / "results" / "REPORT.md").read_text()
     assert [(r["model"], r["mechanism"]) for r in rows] == [("vin", "news")]
     row = rows[0]
     assert row["f"] == 5 and row["epochs_done"] == 1

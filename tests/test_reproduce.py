@@ -223,3 +223,16 @@ def test_long_presets_plan_valid_specs(preset):
     from experiments import variance
 
     assert variance.NOTES[preset].startswith(f"{preset} preset")
+
+
+def test_run_all_runs_the_3d_table_with_its_own_flags(monkeypatch, tmp_path):
+    from experiments import doom3d, report, run_all
+
+    seen = []
+    monkeypatch.setattr(doom3d, "main", lambda argv: seen.append(argv) or 0)
+    monkeypatch.setattr(report, "main", lambda argv: 0)
+    out, data = str(tmp_path / "res"), str(tmp_path / "data")
+    assert run_all.main(["--preset", "smoke", "--only", "3d-results", "--out", out,
+                         "--data-dir", data, "--quiet"]) == 0
+    assert seen == [["--preset", "smoke", "--out", os.path.join(out, "3d-results"),
+                     "--data-dir", os.path.join(data, "doom3d"), "--results", out, "--quiet"]]
