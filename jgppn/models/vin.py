@@ -199,7 +199,7 @@ class VIN(nn.Module):
             segment = segment_length(self.remat, self.k)
             if return_intermediates:
                 q, _, vs = _value_fwd(*args)
-            elif self.impl == "autodiff":
+            elif impl == "autodiff":
                 q, vs = _value_autodiff(*args, segment), None
             else:
                 q, vs = value_recurrence(*args), None
