@@ -76,6 +76,7 @@ def test_memory_stats_counts_bytes():
     (["--k", "0"], "k must be an integer >= 1, got 0"),
     (["--f", "4"], "f must be odd"),
     (["--size", "3"], "--size must be >= 5, got 3"),
+    (["--impl", "fast"], "unknown impl 'fast'"),
 ])
 def test_bad_arguments_get_one_clear_error(args, message, capsys):
     with pytest.raises(SystemExit) as exit_info:
