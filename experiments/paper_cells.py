@@ -46,6 +46,7 @@ class Cell:
     data_seed: int = 0
     l_h: int = 150
     l_q: int = 600
+    data: str = "jgppn"  # or "authors": made by their generator (experiments.authors_dataset)
 
     @property
     def name(self) -> str:
@@ -58,6 +59,8 @@ class Cell:
             name += f"-data{self.data_seed}"
         if (self.l_h, self.l_q) != (150, 600):
             name += f"-lh{self.l_h}-lq{self.l_q}"
+        if self.data != "jgppn":
+            name += f"-{self.data}data"
         return name
 
     def train_config(self) -> TrainConfig:
@@ -81,6 +84,8 @@ CELLS = (
     Cell("gppn", "diffdrive", 30, 9, 8, "Table 6 GPPN DiffDrive at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 1", seed=1),
     Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 2", seed=2),
+    Cell("vin", "news", 20, 5, 30, "VIN NEWS on a dataset from the authors' generator",
+         data="authors"),
     Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 5e-3", lr=5e-3),
     Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 1e-2", lr=1e-2),
     Cell("vin", "news", 5, 5, 30, "Table 2 VIN K=5 at F=5"),
@@ -96,9 +101,15 @@ assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
 
 def dataset_for(cell: Cell, data_dir: str, progress: bool):
     name = f"{cell.mechanism}_{SIZE}x{SIZE}_{TRAIN}_{VALID}_{TEST}_seed{cell.data_seed}.npz"
+    if cell.data == "authors":
+        name = "authors_" + name
     path = os.path.abspath(os.path.join(data_dir, name))
     if os.path.exists(path):
         return load_dataset(path, mechanism=cell.mechanism, size=SIZE), path
+    if cell.data == "authors":
+        raise ValueError(f"{path} not found: make it with python -m experiments."
+                         f"authors_dataset --repo THEIR_CHECKOUT --seed {cell.data_seed} "
+                         f"--mechanism {cell.mechanism} --out {path}")
     dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, TRAIN, VALID, TEST,
                             progress=progress)
     save_dataset(dataset, path)
@@ -161,7 +172,12 @@ def main(argv=None) -> int:
     else:
         parser.error("give --cells, --next or --list")
     for cell in cells:
-        summary = run_cell(cell, args.runs_dir, args.results, args.data_dir, not args.quiet)
+        try:
+            summary = run_cell(cell, args.runs_dir, args.results, args.data_dir,
+                               not args.quiet)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         print(json.dumps({"cell": cell.name, **summary}))
     return 0
 

@@ -28,7 +28,8 @@ def test_cells_run_at_the_papers_settings():
         assert first["gppn", mech] == rp.paper_best_kf(tables, "gppn", mech)
     assert pc.CELLS[0].name == "gppn-news-k20-f11"
     assert {c.name for c in pc.CELLS} >= {"vin-news-k20-f5-lr0.005", "vin-news-k20-f5-lr0.01",
-                                          "vin-news-k20-f5-seed1", "vin-news-k5-f5"}
+                                          "vin-news-k20-f5-seed1", "vin-news-k5-f5",
+                                          "vin-news-k20-f5-authorsdata"}
 
 
 def test_unknown_cell_is_named(capsys):
@@ -92,3 +93,9 @@ def test_list_marks_finished_cells(tmp_path, capsys, argv):
     assert pc.main([*argv, "--results", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(pc.CELLS) and all(line.startswith("todo") for line in lines)
+
+
+def test_authors_dataset_missing_says_how_to_make_it(tmp_path, capsys):
+    assert pc.main(["--cells", "vin-news-k20-f5-authorsdata", "--data-dir", str(tmp_path),
+                    "--runs-dir", str(tmp_path / "runs"), "--results", str(tmp_path)]) == 2
+    assert "python -m experiments.authors_dataset --repo" in capsys.readouterr().err
