@@ -87,6 +87,15 @@ def _policy(module: nn.Module, y: Array, in_features: int) -> Array:
     return to_logits(conv(y, k_pi, dtype=module.dtype), a, o)
 
 
+def _reward_map(mazes, goal_maps, o: int, l_h: int, dt) -> tuple[Array, Array]:
+    """VIN's and Hyper-VIN's stem, inside the calling module: the input X [B,S,S,O+1] and
+    the reward map R̄ = Conv1×1(Conv3×3(X)) [B,S,S,O] (parameters ``h``, ``r``)."""
+    x_in = planner_inputs(mazes, goal_maps, o, jnp.float32)
+    stem = conv(x_in, *Conv(l_h, 3, o + 1, name="h").weights(), dtype=dt)
+    k_r, _ = Conv(o, 1, l_h, use_bias=False, name="r").weights()
+    return x_in, conv(stem, k_r, dtype=dt)
+
+
 class ReferenceGPPN(nn.Module):
     """GPPN (paper eq. 3), plainly: the parameters of :class:`jgppn.models.gppn.GPPN`.
 
@@ -183,10 +192,7 @@ class ReferenceVIN(nn.Module):
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
-        x_in = planner_inputs(mazes, goal_maps, o, jnp.float32)  # X [B,S,S,O+1]
-        stem = conv(x_in, *Conv(self.l_h, 3, o + 1, name="h").weights(), dtype=dt)
-        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
-        r = conv(stem, k_r, dtype=dt)  # R̄ [B,S,S,O]
+        x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
         w_r = self.param("q", torch_init(o * f * f), (f, f, o, cq))  # W^R
         w_v = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq))  # W^V
         w_rv = jnp.concatenate([w_r, w_v], axis=2)  # [F,F,2O,l_q·O]
@@ -258,10 +264,7 @@ class ReferenceHyperVIN(nn.Module):
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
-        x_in = planner_inputs(mazes, goal_maps, o, jnp.float32)  # X [B,S,S,O+1]
-        stem = conv(x_in, *Conv(self.l_h, 3, o + 1, name="h").weights(), dtype=dt)
-        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
-        r = conv(stem, k_r, dtype=dt)  # R̄ [B,S,S,O]
+        x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
 
         hidden = conv(x_in, *Conv(self.l_h, 3, o + 1, name="hyper_hidden").weights(), dtype=dt)
         k_w, b_w = Conv(2 * f * f * o * cq, 1, self.l_h, name="hyper_out").weights()
