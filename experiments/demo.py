@@ -4,7 +4,7 @@
 
 Builds 9x9 NEWS mazes (4k/500/500), trains VIN (K=10, F=5) and GPPN (K=10, F=7) with
 l_h 32 / l_q 64 for a few epochs with the original's optimizer, prints their test %Opt /
-%Suc beside value iteration with the same K, and writes one picture: the maze of the test
+%Suc / SPL beside value iteration with the same K, and writes one picture: the maze of the test
 split with the longest shortest path, its optimal policy, each planner's policy with the
 states it does not solve optimally in red, and both learning curves. At this scale GPPN
 learns faster and ends well above VIN, as in the paper's Tables 3 and 6 (whose own runs are
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     vi = value_iteration_actions(mech, test.mazes, test.goal_maps, k)
     vi_metrics = policy_metrics(mech, test.mazes, test.goal_maps, vi)
     rows = [("value iteration", f"K={k}", "-", float(np.mean(vi_metrics.optimal)),
-             float(np.mean(vi_metrics.success)), "-")]
+             float(np.mean(vi_metrics.success)), float(np.mean(vi_metrics.spl)), "-")]
     index = longest_path_maze(mech, test.mazes, test.goal_maps)
     maze, goal_map = test.mazes[index], test.goal_maps[index]
     policies, curves = {}, {}
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
         summary = fit(config, dataset, seed=0, run_dir=run_dir, resume=True,
                       data_path=data_path)
         rows.append((model.upper(), f"K={kf['k']} F={kf['f']}", f"{summary['num_params']:,}",
-                     summary["test_opt"], summary["test_suc"],
+                     summary["test_opt"], summary["test_suc"], summary["test_spl"],
                      f"{summary['train_mazes_per_second']:.0f}"))
         record, _ = load_run(run_dir)
         params, _ = restore_best_params(run_dir, config, record, sample)
@@ -108,10 +108,11 @@ def main(argv=None) -> int:
     draw(png, mech, maze, goal_map, optimal, policies, curves)
 
     print(f"\ntest split ({len(test)} mazes), {jax.devices()[0].platform}:")
-    print("| planner | setting | params | %Opt | %Suc | train mazes/s |")
-    print("|---|---|---:|---:|---:|---:|")
-    for name, setting, params, opt, suc, speed in rows:
-        print(f"| {name} | {setting} | {params} | {100 * opt:.1f} | {100 * suc:.1f} | {speed} |")
+    print("| planner | setting | params | %Opt | %Suc | SPL x100 | train mazes/s |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for name, setting, params, opt, suc, spl, speed in rows:
+        print(f"| {name} | {setting} | {params} | {100 * opt:.1f} | {100 * suc:.1f} | "
+              f"{100 * spl:.1f} | {speed} |")
     print(f"\npicture: {png}")
     print(f"total {time.perf_counter() - start:.0f} s")
     return 0

@@ -25,6 +25,7 @@ def test_demo_table_and_picture(tmp_path, capsys):
         opt, suc = (float(rows[model.upper()][i]) for i in (2, 3))
         assert opt == round(100 * summary["test_opt"], 1)
         assert suc == round(100 * summary["test_suc"], 1)
+        assert float(rows[model.upper()][4]) == round(100 * summary["test_spl"], 1)
     test = load_dataset(str(out / "data_news_7_32.npz")).test
     k = demo.PLANNERS["gppn"]["k"]
     actions = value_iteration_actions("news", test.mazes, test.goal_maps, k)
