@@ -40,6 +40,11 @@ GPPN at K=128, batch 32, l_h 150, F=9, as a GPU would train it::
 
     python -m experiments.bench_train --memory-only --models gppn --size 64 --k 128 \
         --f 9 --l-h 150 --batch-size 32 --impl conv
+
+``--progress`` compiles every row's epoch with the drivers' in-epoch progress callback
+(:func:`jgppn.training.scan_batches` calling a :class:`jgppn.progress.BatchProgress` whose bar
+is disabled, started before each epoch as the drivers do): its rows ("progress" in the
+label) time the callback's cost, to set beside the same rows without it.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ from jgppn.mechanisms import get_mechanism
 from jgppn.models import PlannerConfig
 from jgppn.models.config import impl_for_backend
 from jgppn.models.remat import check_remat, segment_length
+from jgppn.progress import BatchProgress
 from jgppn.training import (
     HParams,
     SplitArrays,
@@ -180,8 +186,11 @@ def memory_estimate(config: TrainConfig, size: int) -> dict:
     return {"train": memory_stats(epoch), "eval": memory_stats(evaluate)}
 
 
-def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
-    """Mazes/s and compile seconds of an epoch and of evaluation, and their matmul FLOPs."""
+def bench(config: TrainConfig, data, batches: int, repeats: int,
+          on_batches: BatchProgress | None = None) -> dict:
+    """Mazes/s and compile seconds of an epoch and of evaluation, and their matmul FLOPs.
+    ``on_batches``: the epoch compiled with this sink, started (display off) before each
+    epoch and closed after it, as the drivers do."""
     batch_size = config.batch_size
     hparams = check_hparams(HParams())
     state = jit_init_state(config, jax.random.key(0), hparams, data.train)
@@ -190,7 +199,7 @@ def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
                               static_argnums=(0,))
 
     tic = time.perf_counter()
-    epoch = jit_run_epoch.lower(config, state, hparams, data).compile()
+    epoch = jit_run_epoch.lower(config, state, hparams, data, on_batches=on_batches).compile()
     compile_train = time.perf_counter() - tic
     tic = time.perf_counter()
     evaluate = jit_evaluate.lower(config, state.params, data.test).compile()
@@ -199,7 +208,12 @@ def bench(config: TrainConfig, data, batches: int, repeats: int) -> dict:
     holder = [state]
 
     def one_epoch():
-        holder[0], metrics = epoch(holder[0], hparams, data)
+        if on_batches is None:
+            holder[0], metrics = epoch(holder[0], hparams, data)
+            return metrics
+        on_batches.start(batches, batches * batch_size, "bench", disable=True)
+        holder[0], metrics = jax.block_until_ready(epoch(holder[0], hparams, data))
+        on_batches.close()
         return metrics
 
     one_epoch()
@@ -292,6 +306,9 @@ def main(argv=None) -> int:
     parser.add_argument("--memory-only", action="store_true",
                         help="compile on abstract shapes and print XLA's memory figures, "
                              "remat off and on, without running or building data")
+    parser.add_argument("--progress", action="store_true",
+                        help="compile the epochs with the in-epoch progress callback (a sink "
+                             "that displays nothing): rows time its cost")
     args = parser.parse_args(argv)
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     unknown = [m for m in names if m not in VARIANTS]
@@ -327,14 +344,16 @@ def main(argv=None) -> int:
             "compile eval s", "matmul GFLOP/s", "bound train", "bound eval"]
     print("| " + " | ".join(head) + " |\n|---|" + "---:|" * (len(head) - 1), flush=True)
     memory_rows = []
+    sink = BatchProgress() if args.progress else None
     for name in names:
         p, micro = planner_of(name, args), VARIANTS[name][1]
         micro = micro if args.micro_batch is None else args.micro_batch
         config = TrainConfig(planner=p, batch_size=args.batch_size,
                              eval_batch_size=args.batch_size, micro_batch=micro)
         gflops = matmul_gflops(args.repeats)
-        r = bench(config, data, args.batches, args.repeats)
+        r = bench(config, data, args.batches, args.repeats, sink)
         label = f"{label_of(name, p)} micro {micro_batch_size(config, args.batch_size, size)}"
+        label += " progress" if sink is not None else ""
         memory_rows.append((label, {"train": r["mem_train"], "eval": r["mem_eval"]}))
         print(f"| {label} | {r['train']:.1f} | {r['train_cpu']:.1f} | {r['eval']:.1f} | "
               f"{r['eval_cpu']:.1f} | {r['compile_train']:.1f} | {r['compile_eval']:.1f} | "

@@ -26,6 +26,7 @@ from jgppn import checkpoint
 from jgppn.data import Dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
+from jgppn.progress import BatchProgress
 from jgppn.training import (
     THRESHOLDS,
     HParams,
@@ -39,6 +40,9 @@ from jgppn.training import (
     num_params,
     prepare_data,
 )
+
+# The sink of the in-epoch bar of every run of the process (programs are cached by it).
+_BATCHES = BatchProgress()
 
 
 class RunError(ValueError):
@@ -110,12 +114,16 @@ def restore_or_reset(mgr, state, history_path: str, resume: bool):
 
 def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.PathLike,
         hparams: HParams = HParams(), resume: bool = False, progress: bool = True,
-        data_path: str | None = None, on_epoch=None) -> dict:
+        data_path: str | None = None, on_epoch=None, stop=None) -> dict:
     """Train ``config`` on ``dataset`` into ``run_dir``; returns the summary.
 
     ``resume=True`` continues from the last checkpoint of the same configuration. Without it
     an existing run directory is refused, so nothing written before is overwritten.
-    ``on_epoch(epoch, row)`` is called after each epoch's files are written.
+    ``on_epoch(epoch, row)`` is called after each epoch's files are written. ``stop()``, when
+    given, is asked before each epoch after the first: True ends training there (a time budget);
+    the summary covers the epochs done, and ``resume=True`` continues the run later.
+    ``progress`` shows an epoch bar and, during each epoch, a bar of its batches (mazes/s,
+    time left); False compiles the epoch without any callback.
     """
     run_dir = os.path.abspath(os.fspath(run_dir))
     check_data_matches(config, dataset, data_path or "dataset")
@@ -134,17 +142,29 @@ def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.Path
     state, rows = restore_or_reset(mgr, state, history_path, resume)
 
     start = time.perf_counter()
-    compiled = jit_run_epoch.lower(config, state, hp, data).compile()
+    batches = _BATCHES if progress else None
+    compiled = jit_run_epoch.lower(config, state, hp, data, on_batches=batches).compile()
     compile_seconds = time.perf_counter() - start
     num_batches = len(dataset.train) // config.batch_size
-    from tqdm.auto import tqdm
+    from jgppn.progress import bar as progress_bar
 
-    bar = tqdm(total=config.epochs, initial=int(state.epoch), unit="epoch",
+    bar = progress_bar(config.epochs, initial=int(state.epoch), unit="epoch",
                desc=f"{config.planner.model} {dataset.mechanism}", disable=not progress)
+    first = True
     while int(state.epoch) < config.epochs and not bool(state.diverged):
+        if stop is not None and not first and stop():
+            break
+        first = False
+        if batches is not None:
+            batches.start(num_batches, num_batches * config.batch_size,
+                          f"epoch {int(state.epoch) + 1}")
         tic = time.perf_counter()
-        state, metrics = compiled(state, hp, data)
-        jax.block_until_ready(state)
+        try:
+            state, metrics = compiled(state, hp, data)
+            jax.block_until_ready(state)
+        finally:
+            if batches is not None:
+                batches.close()
         wall = time.perf_counter() - tic
         row = {"epoch": int(state.epoch), **_float_row(metrics), "wall_seconds": wall,
                "train_mazes_per_second": num_batches * config.batch_size / wall}

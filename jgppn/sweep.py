@@ -79,6 +79,7 @@ from jax.sharding import PartitionSpec as P
 from jgppn import checkpoint
 from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
+from jgppn.progress import BatchProgress
 from jgppn.sweep_spec import Group, SweepSpec, SweepSpecError, run_hparams
 from jgppn.training import (
     THRESHOLDS,
@@ -224,6 +225,25 @@ def programs(config: TrainConfig, mesh: Mesh, chunk: int | None) -> Programs:
         final=_sharded(lambda state, hp, data: selected_model_metrics(config, state, data),
                        mesh, chunk),
         train=_sharded(functools.partial(_train_one, config), mesh, chunk))
+
+
+@functools.lru_cache(maxsize=32)
+def epoch_program(config: TrainConfig, mesh: Mesh, chunk: int | None,
+                  on_batches: Callable | None = None) -> Callable:
+    """:attr:`Programs.epoch` whose scan over batches calls ``on_batches(done)`` (see
+    :func:`jgppn.training.scan_batches`: once per report point, device and block of runs,
+    :func:`run_blocks`); ``None`` is ``programs(config, mesh, chunk).epoch`` itself."""
+    if on_batches is None:
+        return programs(config, mesh, chunk).epoch
+    return _sharded(lambda state, hp, data: run_epoch(config, state, hp, data, on_batches),
+                    mesh, chunk)
+
+
+def run_blocks(padded_runs: int, mesh: Mesh, chunk: int | None) -> int:
+    """How many blocks of runs each device trains one after another (``chunk`` runs at a time
+    by ``lax.map``, the last block the remainder; 1 when it vmaps them all)."""
+    local = padded_runs // mesh.size
+    return 1 if chunk is None or chunk >= local else math.ceil(local / chunk)
 
 
 def stack_hparams(hparams: HParams | list, num_runs: int) -> HParams:
@@ -408,10 +428,10 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, resume: bool = False,
         write_json(os.path.join(out_dir, "spec.json"), spec.to_dict())
 
     groups = spec.groups()
-    from tqdm.auto import tqdm
+    from jgppn.progress import bar as progress_bar
 
     show = progress and _is_main()
-    bar = tqdm(total=len(groups), unit="group", desc=spec.name, disable=not show)
+    bar = progress_bar(len(groups), unit="group", desc=spec.name, disable=not show)
     rows, histories, ran, skipped = [], {}, [], []
     loaded_key, data = None, None
     for group in groups:
@@ -428,7 +448,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, resume: bool = False,
             if loaded_key != (group.mechanism, group.size):
                 data = _group_data(spec, group, datasets, progress)
                 loaded_key = (group.mechanism, group.size)
-            result = _run_group(spec, group, data, gdir, mesh, chunk, show, on_epoch)
+            result = _run_group(spec, group, data, gdir, mesh, chunk, show, on_epoch,
+                                _BATCHES if progress else None)
             ran.append(group.name)
         rows.extend(result["runs"])
         histories[group.name] = {k: np.asarray(v) for k, v in result["history"].items()}
@@ -466,15 +487,19 @@ def _group_data(spec: SweepSpec, group: Group, datasets, progress: bool):
 
 
 _COMPILED: dict = {}
+# The sink of every sweep's in-epoch bar: one object, so that programs compiled with it are
+# shared by all groups and sweeps of the process (they are cached by it).
+_BATCHES = BatchProgress()
 
 
-def _compiled_epoch(config, mesh, chunk, progs, state, hp, arrays):
+def _compiled_epoch(config, mesh, chunk, on_batches, state, hp, arrays):
     """The compiled epoch program and its compile seconds (0 when already compiled)."""
-    key = (config, mesh, chunk, tuple((x.shape, x.dtype) for x in jax.tree.leaves(
+    key = (config, mesh, chunk, on_batches, tuple((x.shape, x.dtype) for x in jax.tree.leaves(
         (state, hp, arrays))))
     if key not in _COMPILED:
         start = time.perf_counter()
-        compiled = progs.epoch.lower((state, hp), arrays).compile()
+        compiled = epoch_program(config, mesh, chunk, on_batches).lower(
+            (state, hp), arrays).compile()
         _COMPILED[key] = (compiled, time.perf_counter() - start)
         return _COMPILED[key]
     return _COMPILED[key][0], 0.0
@@ -501,7 +526,11 @@ def _epoch_values(row: dict, name: str, num: int) -> list:
 
 
 def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
-               chunk: int | None, show: bool, on_epoch) -> dict:
+               chunk: int | None, show: bool, on_epoch,
+               batches: BatchProgress | None = None) -> dict:
+    """Train (or resume) one group into ``gdir``; its result. ``batches``: the sink of the
+    in-epoch bar (None: the epoch compiles without a callback; every process compiles the
+    same program, only ``show`` draws the bar)."""
     config = spec.train_config(group)
     runs = spec.runs()
     num = len(runs)
@@ -543,22 +572,32 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
         with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
             handle.writelines(json.dumps(r) + "\n" for r in rows)
 
-    epoch_fn, compile_seconds = _compiled_epoch(config, mesh, chunk, progs, state, hp_global,
-                                                arrays)
+    epoch_fn, compile_seconds = _compiled_epoch(config, mesh, chunk, batches, state,
+                                                hp_global, arrays)
     n_train = data["sizes"][0]
-    mazes = (n_train // config.batch_size) * config.batch_size
-    from tqdm.auto import tqdm
+    num_batches = n_train // config.batch_size
+    mazes = num_batches * config.batch_size
+    blocks = run_blocks(len(index), mesh, chunk)
+    streams = sum(d.process_index == jax.process_index() for d in mesh.devices.flat)
+    from jgppn.progress import bar as progress_bar
 
-    bar = tqdm(total=config.epochs, initial=int(to_host(state.epoch)[0]), unit="epoch",
+    bar = progress_bar(config.epochs, initial=int(to_host(state.epoch)[0]), unit="epoch",
                desc=group.name, leave=False, disable=not show)
     while True:
         host = to_host((state.epoch, state.diverged))
         epoch, diverged = int(host[0][0]), host[1][:num]
         if epoch >= config.epochs or diverged.all():
             break
+        if batches is not None:
+            batches.start(num_batches, mazes * num, f"epoch {epoch + 1} ({num} runs)",
+                          blocks=blocks, streams=streams, disable=not show)
         tic = time.perf_counter()
-        state, metrics = epoch_fn((state, hp_global), arrays)
-        jax.block_until_ready(state)
+        try:
+            state, metrics = epoch_fn((state, hp_global), arrays)
+            jax.block_until_ready(state)
+        finally:
+            if batches is not None:
+                batches.close()
         row = _metrics_row(epoch + 1, metrics, num, time.perf_counter() - tic, mazes)
         if _is_main():
             append_jsonl(history_path, row)

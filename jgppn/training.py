@@ -31,6 +31,7 @@ from jgppn.mechanisms import get_mechanism
 from jgppn.metrics import _policy_distances, actions_from_logits, metrics_from_distances
 from jgppn.models import PlannerConfig, count_params, make_planner
 from jgppn.planning import _optimal_distances
+from jgppn.progress import report_every
 
 OPTIMIZERS = ("rmsprop", "adam", "sgd")
 THRESHOLDS = (0.5, 0.75, 0.9, 0.95)
@@ -302,9 +303,42 @@ def evaluate_params(config: TrainConfig, params, split: SplitArrays):
     return sums[0] / n, sums[1] / n, sums[2] / n, sums[3] / n
 
 
+def scan_batches(step, carry, order, on_batches=None):
+    """``jax.lax.scan(step, carry, order)`` over the batches ``order`` [num_batches, ...],
+    calling the host callable ``on_batches(done)`` (int32 [], batches done) every
+    :func:`jgppn.progress.report_every` batches and after the last one.
+
+    ``on_batches`` None is the plain scan. Otherwise the scan also carries the batch count
+    (an unbatched [num_batches] input, so under ``vmap``/``lax.map``/``shard_map`` over runs
+    each device calls once per report point and block of runs, with a plain int) and calls
+    ``on_batches`` through ``jax.debug.callback`` under ``lax.cond``: the batch maths is
+    untouched (the same updates, bit for bit). The call depends on no value of the step, so
+    the runtime may make it while that batch is still running: counts lead by at most one
+    batch. ``on_batches`` must be hashable (jit caches the epoch by it) and cheap.
+    """
+    if on_batches is None:
+        return jax.lax.scan(step, carry, order)
+    num_batches = order.shape[0]
+    every = report_every(num_batches)
+
+    def reporting(carry, xs):
+        index, done = xs
+        carry, out = step(carry, index)
+        jax.lax.cond((done % every == 0) | (done == num_batches),
+                     lambda: jax.debug.callback(on_batches, done), lambda: None)
+        return carry, out
+
+    return jax.lax.scan(reporting, carry,
+                        (order, jnp.arange(1, num_batches + 1, dtype=jnp.int32)))
+
+
 def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
-              data: TrainData) -> tuple[TrainState, EpochMetrics]:
-    """One epoch of training and the validation pass; pure (jit it with config static)."""
+              data: TrainData, on_batches=None) -> tuple[TrainState, EpochMetrics]:
+    """One epoch of training and the validation pass; pure (jit it with config static).
+
+    ``on_batches``: an optional host callable shown the training batches done during the
+    epoch (see :func:`scan_batches`; static); None compiles no callback.
+    """
     model = make_planner(config.planner)
     tx = make_optimizer(config, hparams)
     mech = get_mechanism(config.planner.mechanism)
@@ -334,9 +368,9 @@ def run_epoch(config: TrainConfig, state: TrainState, hparams: HParams,
         return (optax.apply_updates(params, updates), opt_state), jnp.stack(
             [loss, m.optimal.mean(), m.success.mean(), m.spl.mean()])
 
-    (params, opt_state), per_batch = jax.lax.scan(
+    (params, opt_state), per_batch = scan_batches(
         step, (state.params, state.opt_state),
-        order.reshape(num_batches, config.batch_size))
+        order.reshape(num_batches, config.batch_size), on_batches)
     train_loss, train_opt, train_suc, train_spl = per_batch.mean(axis=0)
     val_loss, val_opt, val_suc, val_spl = evaluate_params(config, params, data.valid)
 
@@ -421,10 +455,10 @@ def make_train(config: TrainConfig, data: TrainData):
     return train
 
 
-@partial(jax.jit, static_argnames="config")
-def jit_run_epoch(config, state, hparams, data):
-    """:func:`run_epoch`, compiled (the per-epoch driver's unit)."""
-    return run_epoch(config, state, hparams, data)
+@partial(jax.jit, static_argnames=("config", "on_batches"))
+def jit_run_epoch(config, state, hparams, data, on_batches=None):
+    """:func:`run_epoch`, compiled (the per-epoch driver's unit); ``on_batches`` static."""
+    return run_epoch(config, state, hparams, data, on_batches)
 
 
 @partial(jax.jit, static_argnames="config")

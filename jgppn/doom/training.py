@@ -51,6 +51,7 @@ from jgppn.mechanisms import get_mechanism
 from jgppn.metrics import _policy_distances, actions_from_logits, metrics_from_distances
 from jgppn.models import PlannerConfig, count_params
 from jgppn.planning import _optimal_distances
+from jgppn.progress import BatchProgress
 from jgppn.run import RunError, open_run_dir, restore_or_reset
 from jgppn.training import (
     THRESHOLDS,
@@ -66,6 +67,7 @@ from jgppn.training import (
     micro_batch_size,
     micro_batched_grads,
     next_state,
+    scan_batches,
     train_run,
 )
 
@@ -300,10 +302,12 @@ def evaluate_params(config: DoomTrainConfig, params, split: DoomSplit):
 
 
 def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
-                split: DoomSplit, order):
+                split: DoomSplit, order, on_batches=None):
     """Updates over the batches ``order`` int [num_batches, B] of ``split`` (a ``lax.scan``).
 
     Returns ``(params, opt_state, per_batch [num_batches, 8])`` (metrics before each update).
+    ``on_batches``: an optional host callable shown the batches done (static; see
+    :func:`jgppn.training.scan_batches`).
     """
     tx = make_optimizer(config.train_config, hparams)
     micro = micro_batch_size(config.train_config, config.batch_size, split.mazes.shape[1])
@@ -329,7 +333,8 @@ def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
                              jax.lax.stop_gradient(design_logits)).mean(axis=0)
         return (optax.apply_updates(p, updates), o), m
 
-    (params, opt_state), per_batch = jax.lax.scan(step, (params, opt_state), order)
+    (params, opt_state), per_batch = scan_batches(step, (params, opt_state), order,
+                                                  on_batches)
     return params, opt_state, per_batch
 
 
@@ -342,9 +347,10 @@ def finish_epoch(state: TrainState, params, opt_state, key, train_means, val_mea
 
 
 def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
-                train: DoomSplit):
+                train: DoomSplit, on_batches=None):
     """The training half of an epoch: shuffle by the state's key, scan over the batches (the
-    last partial batch dropped). ``(params, opt_state, next key, train means [8])``."""
+    last partial batch dropped). ``(params, opt_state, next key, train means [8])``.
+    ``on_batches``: see :func:`train_steps`."""
     key = jax.random.wrap_key_data(state.key)
     key, shuffle_key = jax.random.split(key)
     n = train.mazes.shape[0]
@@ -352,15 +358,16 @@ def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
     order = jax.random.permutation(shuffle_key, n)[: num_batches * config.batch_size]
     params, opt_state, per_batch = train_steps(
         config, state.params, state.opt_state, hparams, train,
-        order.reshape(num_batches, config.batch_size))
+        order.reshape(num_batches, config.batch_size), on_batches)
     return params, opt_state, key, per_batch.mean(axis=0)
 
 
 def run_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
-              data: DoomData) -> tuple[TrainState, EpochMetrics]:
+              data: DoomData, on_batches=None) -> tuple[TrainState, EpochMetrics]:
     """One epoch: :func:`train_epoch`, the validation pass, :func:`finish_epoch`; pure (jit it
-    with ``config`` static)."""
-    params, opt_state, key, train = train_epoch(config, state, hparams, data.train)
+    with ``config`` and ``on_batches`` static; see :func:`train_steps`)."""
+    params, opt_state, key, train = train_epoch(config, state, hparams, data.train,
+                                                on_batches)
     val = evaluate_params(config, params, data.valid)
     return finish_epoch(state, params, opt_state, key, train, val)
 
@@ -397,11 +404,11 @@ def make_train(config: DoomTrainConfig, data: DoomData):
     return train
 
 
-jit_run_epoch = jax.jit(run_epoch, static_argnames="config")
-jit_train_epoch = jax.jit(train_epoch, static_argnames="config")
+jit_run_epoch = jax.jit(run_epoch, static_argnames=("config", "on_batches"))
+jit_train_epoch = jax.jit(train_epoch, static_argnames=("config", "on_batches"))
 jit_init_state = jax.jit(init_state, static_argnames="config")
 jit_evaluate_sums = jax.jit(evaluate_sums, static_argnames="config")
-jit_train_steps = jax.jit(train_steps, static_argnames="config")
+jit_train_steps = jax.jit(train_steps, static_argnames=("config", "on_batches"))
 jit_finish_epoch = jax.jit(finish_epoch)
 
 
@@ -560,9 +567,10 @@ def stream_evaluate(config: DoomTrainConfig, params, directory, split: str,
 
 
 def stream_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams, directory,
-                 block_mazes: int) -> tuple[TrainState, EpochMetrics]:
+                 block_mazes: int, on_batches=None) -> tuple[TrainState, EpochMetrics]:
     """One epoch streamed from disk: the same state transition as :func:`run_epoch` (the
-    shuffle differs: a numpy generator seeded by the state's key)."""
+    shuffle differs: a numpy generator seeded by the state's key). ``on_batches(done)``, when
+    given, is called on the host after each block with the batches done so far."""
     key = jax.random.wrap_key_data(state.key)
     key, shuffle_key = jax.random.split(key)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(shuffle_key)))
@@ -573,8 +581,10 @@ def stream_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams, d
         order = jnp.arange(block.mazes.shape[0], dtype=jnp.int32).reshape(-1, b)
         params, opt_state, per_batch = jit_train_steps(config, params, opt_state, hparams,
                                                        block, order)
-        sums = sums + np.asarray(per_batch).sum(axis=0)
+        sums = sums + np.asarray(per_batch).sum(axis=0)  # waits for the block
         count += per_batch.shape[0]
+        if on_batches is not None:
+            on_batches(count)
     train = jnp.asarray(sums / max(count, 1), jnp.float32)
     val = jnp.asarray(stream_evaluate(config, params, directory, "valid", block_mazes),
                       jnp.float32)
@@ -582,6 +592,10 @@ def stream_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams, d
 
 
 # ---------------------------------------------------------------------------- the driver
+
+# The sink of the in-epoch bar of every 3D run of the process (programs are cached by it).
+_BATCHES = BatchProgress()
+
 
 def _row(metrics: EpochMetrics) -> dict:
     return {name: (bool(v) if name == "diverged" else float(v))
@@ -606,6 +620,8 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
     same settings; without it an existing run is refused. ``stream_mazes`` (a multiple of the
     batch size): read the data from disk in blocks of that many mazes instead of holding it
     on the device. ``on_epoch(epoch, row)`` is called after each epoch is on disk.
+    ``progress`` shows an epoch bar and, during each epoch, a bar of its batches (mazes/s,
+    time left); False compiles the epoch without any callback.
     """
     from .dataset import load_manifest
 
@@ -646,9 +662,11 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
     state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
 
     compile_seconds = 0.0
+    batches = _BATCHES if progress else None
     if data is not None:
         tic = time.perf_counter()
-        compiled = jit_train_epoch.lower(program, state, hp, data.train).compile()
+        compiled = jit_train_epoch.lower(program, state, hp, data.train,
+                                         on_batches=batches).compile()
         compile_seconds = time.perf_counter() - tic
 
         def epoch_fn(s):
@@ -657,18 +675,25 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
             return jit_finish_epoch(s, params, opt_state, key, train, val)
     else:
         def epoch_fn(s):
-            return stream_epoch(program, s, hp, data_dir, stream_mazes)
+            return stream_epoch(program, s, hp, data_dir, stream_mazes, batches)
 
     num_train = data_config["num"]["train"] // config.batch_size * config.batch_size
-    from tqdm.auto import tqdm
+    from jgppn.progress import bar as progress_bar
 
-    bar = tqdm(total=config.epochs, initial=int(state.epoch), unit="epoch",
+    bar = progress_bar(config.epochs, initial=int(state.epoch), unit="epoch",
                desc=f"3d {config.planner.model} {config.planner.mechanism}",
                disable=not progress)
     while int(state.epoch) < config.epochs and not bool(state.diverged):
+        if batches is not None:
+            batches.start(num_train // config.batch_size, num_train,
+                          f"epoch {int(state.epoch) + 1}")
         tic = time.perf_counter()
-        state, metrics = epoch_fn(state)
-        jax.block_until_ready(state)
+        try:
+            state, metrics = epoch_fn(state)
+            jax.block_until_ready(state)
+        finally:
+            if batches is not None:
+                batches.close()
         wall = time.perf_counter() - tic
         row = {"epoch": int(state.epoch), **_row(metrics), "wall_seconds": wall,
                "train_mazes_per_second": num_train / wall}
