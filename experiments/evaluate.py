@@ -7,6 +7,12 @@ as ``.npz``; see :mod:`jgppn.torch_checkpoint`), with the planner sizes it was t
 
     python -m experiments.evaluate --torch-checkpoint FILE.pth --model gppn --mechanism news \
         --k 20 --f 9 [--l-h 150] [--l-q 600] [--torch-key best_model|model] --data DATA.npz
+
+or a shipped pretrained planner (``jgppn.pretrained_names()``), on a dataset or on fresh test
+mazes of any size:
+
+    python -m experiments.evaluate --pretrained gppn-news-15 [--data PATH | --mechanism news \
+        --size 28] [--mazes 1000]
 """
 
 from __future__ import annotations
@@ -62,6 +68,39 @@ def evaluate_torch_checkpoint(checkpoint: str, planner: PlannerConfig, data: str
     return results
 
 
+def evaluate_pretrained(name: str, data: str | None = None, splits=("train", "valid", "test"),
+                        mechanism: str | None = None, size: int | None = None,
+                        mazes: int = 1000, seed: int = 1):
+    """:func:`evaluate_run`'s results for a shipped pretrained planner
+    (:func:`jgppn.pretrained`): on ``data``'s splits, or on ``mazes`` freshly generated test
+    mazes of ``size`` (default: the size it was trained on) with dataset seed ``seed``."""
+    from jgppn.data import build_dataset
+    from jgppn.pretrained_models import pretrained, pretrained_info
+
+    config, params = pretrained(name)
+    info = pretrained_info(name)
+    if mechanism is not None and mechanism != config.mechanism:
+        raise ValueError(f"--mechanism {mechanism}: {name} plans for {config.mechanism}")
+    train_config = TrainConfig(planner=config)
+    if data is not None:
+        dataset = load_dataset(data, mechanism=config.mechanism, size=size)
+        results = {"data": data}
+    else:
+        size = size or info["trained"]["size"]
+        dataset = build_dataset(seed, config.mechanism, size, 0, 0, mazes, progress=False)
+        results = {"data": f"fresh: {mazes} {size}x{size} {config.mechanism} mazes, seed "
+                           f"{seed}"}
+        splits = ("test",)
+    results.update({"size": dataset.size, "pretrained": name, "label": info["label"],
+                    "trained_size": info["trained"]["size"]})
+    for split_name in splits:
+        if len(dataset.split(split_name)) == 0:
+            continue
+        split = split_arrays(dataset.mechanism, dataset.split(split_name))
+        results[split_name] = split_result(train_config, params, split)
+    return results
+
+
 _PLANNER_FLAGS = ("model", "mechanism", "k", "f", "l_h", "l_q", "torch_key")
 
 
@@ -107,10 +146,26 @@ def main(argv=None) -> int:
     torch_args.add_argument("--l-q", type=int, help="VIN only; default 600")
     torch_args.add_argument("--torch-key", choices=CHECKPOINT_KEYS,
                             help="the .pth entry to read (default best_model)")
+    pre = parser.add_argument_group("a shipped pretrained planner (instead of RUN_DIR)")
+    pre.add_argument("--pretrained", metavar="NAME",
+                     help="one of jgppn.pretrained_names(); with --data, or fresh test mazes "
+                          "of --size (default its own) for --mechanism")
+    pre.add_argument("--size", type=int, help="maze size of the fresh test mazes")
+    pre.add_argument("--mazes", type=int, default=1000, help="fresh test mazes (default 1000)")
     args = parser.parse_args(argv)
     splits = tuple(args.splits.split(","))
     try:
-        if args.torch_checkpoint is None:
+        if args.pretrained is not None:
+            if args.run_dir is not None or args.torch_checkpoint is not None:
+                raise ValueError("--pretrained goes alone: no run directory or "
+                                 "--torch-checkpoint")
+            if args.mazes < 1:
+                raise ValueError(f"--mazes must be >= 1, got {args.mazes}")
+            results = evaluate_pretrained(args.pretrained, args.data, splits, args.mechanism,
+                                          args.size, args.mazes)
+        elif args.size is not None:
+            raise ValueError("--size goes with --pretrained")
+        elif args.torch_checkpoint is None:
             given = [n for n in _PLANNER_FLAGS if getattr(args, n) is not None]
             if given:
                 raise ValueError(f"--{given[0].replace('_', '-')} goes with "
@@ -127,7 +182,7 @@ def main(argv=None) -> int:
     except (ValueError, ModuleNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    for name in args.splits.split(","):
+    for name in dict.fromkeys(splits + ("test",)):
         if name in results:
             print(split_line(name, results[name]))
     print(json.dumps(results))
