@@ -158,9 +158,9 @@ def build_dataset(seed: int, mechanism: str | Mechanism, size: int, num_train: i
 
 
 def _progress(total: int, desc: str, enabled: bool):
-    from tqdm.auto import tqdm
+    from jgppn.progress import bar
 
-    return tqdm(total=total, desc=desc, unit="maze", disable=not enabled, leave=False)
+    return bar(total, desc=desc, unit="maze", disable=not enabled, leave=False)
 
 
 # ---------------------------------------------------------------------------------- writing

@@ -158,7 +158,7 @@ def build_doom_dataset(
     ``textures``: "fixed" (STARTAN2) or "random" (a wall texture per maze from
     ``WALL_TEXTURES``). Other arguments: see ``jgppn.doom.render``.
     """
-    from tqdm.auto import tqdm
+    from jgppn.progress import bar as progress_bar
 
     if textures not in ("fixed", "random"):
         raise ValueError(f"textures must be 'fixed' or 'random', not {textures!r}")
@@ -190,8 +190,8 @@ def build_doom_dataset(
     total = sum(entry["count"] for _, entry in todo)
     if not todo:
         return manifest
-    bar = tqdm(total=total, desc=f"doom {mechanism} {size}x{size}", unit="maze",
-               disable=not progress)
+    bar = progress_bar(total, desc=f"doom {mechanism} {size}x{size}", unit="maze",
+                       disable=not progress)
     with RenderPool(workers, image_size=image_size, wall_views=wall_views) as pool:
         # Keep the workers busy while the main process compresses the previous shard.
         chunk = max(1, min(chunk_size, -(-shard_size // pool.workers)))
