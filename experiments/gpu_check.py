@@ -11,7 +11,8 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    at Table 9's l_h 75 / l_q 300), each in float32 at the highest matmul precision, at JAX's
    default matmul precision (TF32 on recent NVIDIA GPUs) and in bfloat16, and for each
    planner implementation the build offers (patch matmuls and ``lax.conv``), with compile
-   seconds, matmul TFLOP/s achieved, and the device's peak memory.
+   seconds, matmul TFLOP/s achieved, XLA's memory analysis of both programs and the device's
+   peak memory, and GPPN once more with the drivers' in-epoch progress callback.
 3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweep` programs) against
    the single run: the summed rate over the single run's (target: 8 seeds >= 4x).
 4. ``paper_run``: GPPN on 15x15 NEWS, 25k/5k/5k mazes, K=20, F=11, 30 epochs, through
@@ -91,10 +92,8 @@ def device_name() -> str:
 
 
 def implementations() -> tuple[str, ...]:
-    """The planner implementations this build can select (``PlannerConfig.impl``), if any."""
-    fields = {f.name: f for f in dataclasses.fields(PlannerConfig)}
-    if "impl" not in fields:
-        return (None,)
+    """The planner forms the check compares (``PlannerConfig.impl``): the patch matmuls with
+    hand-written backward passes (CPU's default) and ``lax.conv`` (the accelerators')."""
     return ("custom", "conv")
 
 
@@ -183,19 +182,22 @@ def check_train(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> 
     dataset = build_dataset(0, "news", sizes.maze, sizes.bench_batches * sizes.batch,
                             sizes.batch, sizes.eval_mazes, progress=False)
     data = prepare_data(dataset)
-    for name, precision, impl in train_variants(sizes):
-        label = {"model": name, "precision": precision, "impl": impl or "default"}
+    from jgppn.progress import BatchProgress
+
+    for name, precision, impl, progress in train_variants(sizes):
+        label = {"model": name, "precision": precision, "impl": impl,
+                 "progress": progress}
         if budget.left() < reserve:
             rec.add("train", {**label, "skipped": "budget"})
             continue
-        extra = {"impl": impl} if impl else {}
         dtype = "bfloat16" if precision == "bfloat16" else "float32"
-        planner = PlannerConfig(mechanism="news", dtype=dtype, **sizes.planners[name], **extra)
+        planner = PlannerConfig(mechanism="news", dtype=dtype, impl=impl, **sizes.planners[name])
         config = TrainConfig(planner=planner, batch_size=sizes.batch,
                              eval_batch_size=sizes.batch)
         try:
             with precision_context(precision):
-                r = bench(config, data, sizes.bench_batches, sizes.repeats)
+                r = bench(config, data, sizes.bench_batches, sizes.repeats,
+                          on_batches=BatchProgress() if progress else None)
         except Exception as err:  # an out-of-memory or compile failure is a result too
             rec.add("train", {**label, "error": f"{type(err).__name__}: {err}"[:300]})
             continue
@@ -207,22 +209,33 @@ def check_train(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> 
             "compile_eval_s": round(r["compile_eval"], 1),
             "train_tflop_s": round(r["train"] * r["flops_train"] / 1e12, 3),
             "eval_tflop_s": round(r["eval"] * r["flops_eval"] / 1e12, 3),
-            "peak_gib": round(peak / 2**30, 2) if peak else None})
+            "peak_gib": round(peak / 2**30, 2) if peak else None,
+            "xla_train_mib": _mib(r.get("mem_train")), "xla_eval_mib": _mib(r.get("mem_eval"))})
 
 
-def train_variants(sizes: Sizes) -> list[tuple[str, str, str | None]]:
-    """(model, precision, impl) rows: on the device every model at every precision, and the
-    ``lax.conv`` form once per model at the default precision; the dry run covers each
-    model, precision and implementation once (every code path, a third of the compiles)."""
+def _mib(stats: dict | None) -> float | None:
+    """The total of :func:`experiments.bench_train.memory_stats` in MiB (None: no analysis)."""
+    return None if not stats else round(stats["total"] / 2**20, 4)
+
+
+def train_variants(sizes: Sizes) -> list[tuple[str, str, str, bool]]:
+    """(model, precision, impl, progress) rows: on the device every model at every
+    precision, the ``lax.conv`` form once per model at the default precision, and GPPN's
+    default row once more with the drivers' in-epoch progress callback (a host callback: its
+    cost on a GPU is a measurement to make); the dry run covers each model, precision,
+    implementation and the callback once (every code path, a third of the compiles)."""
     impls = implementations()
     if sizes is DRY:
-        rows = [("vin", "float32", impls[0]), ("gppn", "tf32", impls[0]),
-                ("hypervin", "bfloat16", impls[0])]
-        return rows + [("gppn", "tf32", impl) for impl in impls[1:]]
-    rows = []
-    for name in sizes.planners:
-        rows += [(name, precision, impls[0]) for precision in PRECISIONS]
-        rows += [(name, "tf32", impl) for impl in impls[1:]]
+        rows = [("vin", "float32", impls[0], False), ("gppn", "tf32", impls[0], True),
+                ("hypervin", "bfloat16", impls[0], False)]
+        return rows + [("gppn", "tf32", impl, False) for impl in impls[1:]]
+    rows = []  # most telling first, as the budget may stop the list: GPPN, VIN, Hyper-VIN
+    for name in ("gppn", "vin", "hypervin"):
+        forms = impls if name != "hypervin" else impls[:1]  # Hyper-VIN has one form
+        rows += [(name, "tf32", impl, False) for impl in forms]
+        if name == "gppn":
+            rows.append((name, "tf32", impls[0], True))
+        rows += [(name, precision, impls[0], False) for precision in ("float32", "bfloat16")]
     return rows
 
 

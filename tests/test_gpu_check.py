@@ -29,10 +29,13 @@ def test_dry_run_measures_every_section(dry_run):
     assert sections["environment"][0]["backend"] == jax.default_backend()
     rows = sections["train"]
     expected = gpu_check.train_variants(gpu_check.DRY)
-    assert [(r["model"], r["precision"]) for r in rows] == [(m, p) for m, p, _ in expected]
+    assert [(r["model"], r["precision"], r["progress"]) for r in rows] == [
+        (m, p, progress) for m, p, _, progress in expected]
+    assert any(r["progress"] for r in rows)  # the in-epoch callback's path ran too
     for row in rows:  # every row measured: no skip, no error, positive rates
         assert "skipped" not in row and "error" not in row, row
         assert row["train_mazes_s"] > 0 and row["eval_mazes_s"] > 0
+        assert row["xla_train_mib"] > 0 and row["xla_eval_mib"] > 0  # CPU gives an analysis
     assert {r["model"] for r in rows} == {"vin", "gppn", "hypervin"}
     assert {r["precision"] for r in rows} == set(gpu_check.PRECISIONS)
     sweep = sections["sweep"]
