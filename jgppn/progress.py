@@ -49,8 +49,8 @@ def _seconds(value: float) -> str:
 
 class PlainBar:
     """The subset of tqdm's interface jgppn uses, printing at most one line per ``interval``
-    seconds to stderr (and one when closed): count, elapsed time, and with a ``total`` the
-    time left at the mean rate since the bar started."""
+    seconds to stderr (and one when closed, unless the last line already said it all): count,
+    elapsed time, and with a ``total`` the time left at the mean rate since the bar started."""
 
     def __init__(self, total=None, initial: int = 0, desc: str = "", unit: str = "it",
                  disable: bool = False, interval: float = 30.0, **_):
@@ -58,6 +58,7 @@ class PlainBar:
         self.disable, self.interval = disable, interval
         self.initial = initial
         self.postfix = ""
+        self._shown = None  # (count, postfix) of the last line printed
         self._start = self._last = time.perf_counter()
 
     def set_postfix(self, refresh: bool = True, **values) -> None:
@@ -80,11 +81,13 @@ class PlainBar:
             rate = (self.n - self.initial) / elapsed
             left = f", {_seconds(max(self.total - self.n, 0) / rate)} left"
         tail = f" [{self.postfix}]" if self.postfix else ""
+        self._shown = (self.n, self.postfix)
         print(f"{self.desc}: {self.n}{total} {self.unit} in {_seconds(elapsed)}{left}{tail}",
               file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        self._print()
+        if self._shown != (self.n, self.postfix):
+            self._print()
         self.disable = True
 
 

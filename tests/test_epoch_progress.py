@@ -305,8 +305,8 @@ def test_plain_bar_prints_batches_mazes_per_second_and_time_left(monkeypatch, ca
     sink(np.int32(100))
     assert capsys.readouterr().err == "epoch 3: 100/100 batch in 1 min 40 s, 0 s left " \
                                       "[mazes/s=32.0]\n"
-    sink.close()
-    assert "epoch 3: 100/100 batch" in capsys.readouterr().err
+    sink.close()  # the last line said it all: no second one
+    assert capsys.readouterr().err == ""
     sink(np.int32(100))  # after close: ignored
     assert sink.position == 0 and capsys.readouterr().err == ""
 
