@@ -64,6 +64,8 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=9)
     parser.add_argument("--train", type=int, default=4000, help="training mazes")
     parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--k", type=int, default=PLANNERS["gppn"]["k"],
+                        help="planning iterations K of both planners and value iteration")
     parser.add_argument("--out", default=os.path.join("runs", "demo"))
     args = parser.parse_args(argv)
     start = time.perf_counter()
@@ -76,7 +78,7 @@ def main(argv=None) -> int:
           f"valid / {len(dataset.test)} test, built in {dataset.meta['build_seconds']:.1f} s")
 
     test = dataset.test
-    k = PLANNERS["gppn"]["k"]
+    k = args.k
     vi = value_iteration_actions(mech, test.mazes, test.goal_maps, k)
     vi_metrics = policy_metrics(mech, test.mazes, test.goal_maps, vi)
     rows = [("value iteration", f"K={k}", "-", float(np.mean(vi_metrics.optimal)),
@@ -86,6 +88,7 @@ def main(argv=None) -> int:
     policies, curves = {}, {}
     sample = split_arrays(mech, test)
     for model, kf in PLANNERS.items():
+        kf = {**kf, "k": k}
         planner = PlannerConfig(model=model, mechanism=mech, l_h=32, l_q=64, **kf)
         config = TrainConfig(planner, epochs=args.epochs)
         run_dir = os.path.join(args.out, model)

@@ -60,12 +60,14 @@ def evaluate_torch_checkpoint(checkpoint: str, planner: PlannerConfig, data: str
     params = load_params(checkpoint, planner, key)
     results = {"data": data, "size": dataset.size, "checkpoint": checkpoint,
                "torch_key": key if not checkpoint.endswith(".npz") else None}
-    for name in splits:
-        if len(dataset.split(name)) == 0:
-            continue
-        split = split_arrays(dataset.mechanism, dataset.split(name))
-        results[name] = split_result(config, params, split)
-    return results
+    return {**results, **splits_results(config, params, dataset, splits)}
+
+
+def splits_results(config: TrainConfig, params, dataset, splits) -> dict:
+    """{split: :func:`split_result`} of ``params`` on the non-empty ``splits`` of ``dataset``."""
+    return {name: split_result(config, params, split_arrays(dataset.mechanism,
+                                                            dataset.split(name)))
+            for name in splits if len(dataset.split(name))}
 
 
 def evaluate_pretrained(name: str, data: str | None = None, splits=("train", "valid", "test"),
@@ -93,12 +95,7 @@ def evaluate_pretrained(name: str, data: str | None = None, splits=("train", "va
         splits = ("test",)
     results.update({"size": dataset.size, "pretrained": name, "label": info["label"],
                     "trained_size": info["trained"]["size"]})
-    for split_name in splits:
-        if len(dataset.split(split_name)) == 0:
-            continue
-        split = split_arrays(dataset.mechanism, dataset.split(split_name))
-        results[split_name] = split_result(train_config, params, split)
-    return results
+    return {**results, **splits_results(train_config, params, dataset, splits)}
 
 
 _PLANNER_FLAGS = ("model", "mechanism", "k", "f", "l_h", "l_q", "torch_key")

@@ -19,7 +19,7 @@ from jgppn.training import (
 
 def test_highest_precision_epoch_equals_the_default_on_cpu():
     data = prepare_data(build_dataset(0, "news", 7, 16, 8, 8, progress=False))
-    config = TrainConfig(PlannerConfig(model="gppn", k=3, f=3, l_h=4), batch_size=8)
+    config = TrainConfig(PlannerConfig(model="vin", k=2, f=3, l_h=4, l_q=4), batch_size=8)
     hp = check_hparams(HParams())
     state = jit_init_state(config, jax.random.key(0), hp, data.train)
     epoch = jax.jit(run_epoch, static_argnums=0)

@@ -14,7 +14,8 @@ from jgppn.planning import value_iteration_actions
 
 def test_demo_table_and_picture(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert demo.main(["--size", "7", "--train", "32", "--epochs", "1", "--out", str(out)]) == 0
+    assert demo.main(["--size", "7", "--train", "32", "--epochs", "1", "--k", "3",
+                      "--out", str(out)]) == 0
     text = capsys.readouterr().out
     rows = {line.split("|")[1].strip(): line.split("|")[2:-1]
             for line in text.splitlines() if line.startswith("| ") and "planner" not in line}
@@ -27,8 +28,7 @@ def test_demo_table_and_picture(tmp_path, capsys):
         assert suc == round(100 * summary["test_suc"], 1)
         assert float(rows[model.upper()][4]) == round(100 * summary["test_spl"], 1)
     test = load_dataset(str(out / "data_news_7_32.npz")).test
-    k = demo.PLANNERS["gppn"]["k"]
-    actions = value_iteration_actions("news", test.mazes, test.goal_maps, k)
+    actions = value_iteration_actions("news", test.mazes, test.goal_maps, 3)
     vi = policy_metrics("news", test.mazes, test.goal_maps, actions)
     assert float(rows["value iteration"][2]) == round(100 * float(np.mean(vi.optimal)), 1)
     png = str(out / "demo.png")
