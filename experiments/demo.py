@@ -1,15 +1,16 @@
-"""The main job on its built-in default: the paper's point in about three CPU minutes.
+"""The main job on its built-in default: the paper's point in about a minute and a half.
 
-    python -m experiments.demo [--epochs 6] [--train 4000] [--out runs/demo]
+    python -m experiments.demo [--epochs 10] [--train 4000] [--k 10] [--out runs/demo]
 
-Builds 9x9 NEWS mazes (4k/500/500), trains VIN (K=10, F=5) and GPPN (K=10, F=7) with
-l_h 32 / l_q 64 for a few epochs with the original's optimizer, prints their test %Opt /
-%Suc / SPL beside value iteration with the same K, and writes one picture: the maze of the test
-split with the longest shortest path, its optimal policy, each planner's policy with the
-states it does not solve optimally in red, and both learning curves. At this scale GPPN
-learns faster and ends well above VIN, as in the paper's Tables 3 and 6 (whose own runs are
-15x15, 25k mazes, l_h 150, 30 epochs: ``experiments.paper_cells``). Rerunning resumes the
-runs in ``--out``.
+Builds 9x9 NEWS mazes (4k/500/500) and trains VIN (K=10, F=5) and GPPN (K=10, F=7) with
+l_h 32 / l_q 64 for 10 epochs with the original's optimizer: the setting of the ``cpu``
+preset's Table 6 runs. Prints their test %Opt / %Suc / SPL beside value iteration with the
+same K, and writes one picture: a test maze (the one with the longest shortest path among
+those value iteration with that K solves exactly, so that the mistakes shown are the
+planners' own), its optimal policy, each planner's policy with the states it does not solve
+optimally in red, and both validation curves. At this scale GPPN learns faster and ends
+well above VIN, as in the paper's Tables 3 and 6 (whose own runs are 15x15, 25k mazes,
+l_h 150, 30 epochs: ``experiments.paper_cells``). Rerunning resumes the runs in ``--out``.
 """
 
 from __future__ import annotations
@@ -26,12 +27,28 @@ from jgppn.data import build_dataset, save_dataset
 from jgppn.fileio import read_jsonl
 from jgppn.metrics import policy_metrics
 from jgppn.models import PlannerConfig, make_planner
-from jgppn.notebook import longest_path_maze
-from jgppn.planning import optimal_actions, value_iteration_actions
+from jgppn.planning import (
+    optimal_actions,
+    optimal_distances,
+    unreachable_distance,
+    value_iteration_actions,
+)
 from jgppn.run import fit, load_run, restore_best_params
 from jgppn.training import TrainConfig, split_arrays
 
 PLANNERS = {"vin": dict(k=10, f=5), "gppn": dict(k=10, f=7)}  # the cpu preset's best
+
+
+def telling_maze(mechanism, mazes, goal_maps, vi_optimal) -> int:
+    """The test maze to draw: the one with the longest shortest path among those that value
+    iteration with the planners' K solves exactly (``vi_optimal`` [N] == 1), so that a
+    planner's mistakes there are its own, not the horizon of K iterations."""
+    distances = np.asarray(optimal_distances(mechanism, mazes, goal_maps))
+    big = unreachable_distance(goal_maps.shape[1], goal_maps.shape[-1])
+    longest = np.where(distances < big, distances, 0).max(axis=(1, 2, 3))
+    solvable = vi_optimal >= 1.0
+    return int(np.argmax(np.where(solvable, longest, -1)) if solvable.any()
+               else np.argmax(longest))
 
 
 def greedy_actions(config: PlannerConfig, params, mazes, goal_maps):
@@ -63,7 +80,7 @@ def main(argv=None) -> int:
     parser.add_argument("--mechanism", default="news")
     parser.add_argument("--size", type=int, default=9)
     parser.add_argument("--train", type=int, default=4000, help="training mazes")
-    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--k", type=int, default=PLANNERS["gppn"]["k"],
                         help="planning iterations K of both planners and value iteration")
     parser.add_argument("--out", default=os.path.join("runs", "demo"))
@@ -83,7 +100,7 @@ def main(argv=None) -> int:
     vi_metrics = policy_metrics(mech, test.mazes, test.goal_maps, vi)
     rows = [("value iteration", f"K={k}", "-", float(np.mean(vi_metrics.optimal)),
              float(np.mean(vi_metrics.success)), float(np.mean(vi_metrics.spl)), "-")]
-    index = longest_path_maze(mech, test.mazes, test.goal_maps)
+    index = telling_maze(mech, test.mazes, test.goal_maps, np.asarray(vi_metrics.optimal))
     maze, goal_map = test.mazes[index], test.goal_maps[index]
     policies, curves = {}, {}
     sample = split_arrays(mech, test)
