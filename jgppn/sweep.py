@@ -35,10 +35,9 @@ resumes on the same number of devices (the padded run count is part of its shape
 **Within a device** (``chunk``): ``None`` vmaps all of its runs at once (one wide program: the
 right choice on accelerators); an integer ``c`` maps over them ``c`` at a time with
 :func:`jax.lax.map` (``c = 1``: one after another, each exactly the single-run computation).
-``"auto"`` picks ``None`` on GPU/TPU and 1 on CPU. On 2 CPU cores (``experiments.bench_sweep``,
-paper settings) 8 mapped runs train at 1.05x (GPPN) and 1.03x (VIN) the single run's rate
-times 8, while vmapping them reaches only 0.84x and 0.48x: per-run weights turn every matmul
-into a batched one with small batches, which XLA:CPU runs slower than separate matmuls.
+``"auto"`` picks ``None`` on GPU/TPU and 1 on CPU: there, per-run weights turn every matmul
+into a batched one with small batches, which XLA:CPU runs slower than separate matmuls
+(``experiments.bench_sweep``; measured in experiments/PERFORMANCE.md).
 
 **Structural settings** (model, mechanism, maze size, K, F, l_h, l_q) change shapes, so each
 combination is its own group and its own compiled program; programs are cached by

@@ -157,10 +157,8 @@ class EpochMetrics(NamedTuple):
 
 
 # Floats (rows x cell width) of one micro-batch when ``micro_batch`` is automatic on CPU: about
-# 6 MB, so a step's per-cell buffers stay in this machine's 32 MB L3 cache. Measured gradient
-# throughput, 15x15 NEWS, batch 32, 2 cores, whole batch -> micro-batches of 8 mazes: GPPN K=20
-# F=9 28-34 -> 41-43 mazes/s, VIN K=20 F=5 236 -> 345; Hyper-VIN K=20 F=3 16 -> 30 (of 2).
-# Never below 2 mazes: Hyper-VIN's training loop ran 10x slower on micro-batches of 1 maze.
+# 6 MB, so a step's per-cell buffers stay in the L3 cache; never below 2 mazes (1-maze
+# micro-batches slowed Hyper-VIN down). Measurements: experiments/PERFORMANCE.md.
 CPU_MICRO_BATCH_FLOATS = 1_500_000
 MIN_AUTO_MICRO_BATCH = 2
 

@@ -80,9 +80,9 @@ class GateWeights(NamedTuple):
 def _pad_to(x, axis: int, multiple: int):
     """Zero-pad ``x`` along ``axis`` to a multiple of ``multiple``.
 
-    XLA:CPU's matmuls are up to 1.7x faster when the output width is a multiple of 32
-    (measured on [7200,150]x[150,681]: 15.8 ms; padded to 704 columns: 9.2 ms), so the
-    recurrence's weights get zero columns that its outputs then ignore.
+    XLA:CPU's matmuls are faster when the output width is a multiple of 32 (measured in
+    experiments/PERFORMANCE.md), so the recurrence's weights get zero columns that its
+    outputs then ignore.
     """
     pad = -x.shape[axis] % multiple
     if pad == 0:
@@ -105,8 +105,8 @@ def _project(h, wts: GateWeights, grid):
 
 
 # Per-gate constants: act = s·tanh(s·a) + b is σ(a) = ½·tanh(a/2) + ½ for i, f, o and tanh(a)
-# for g, one tanh per element (XLA:CPU runs tanh faster than the logistic's exp and divide:
-# 0.28 against 0.39 ms on [1800, 600]).
+# for g, one tanh per element (XLA:CPU runs tanh faster than the logistic's exp and divide;
+# experiments/PERFORMANCE.md).
 _GATE_SCALE = np.array([0.5, 0.5, 1.0, 0.5], np.float32)[:, None]
 _GATE_SHIFT = np.array([0.5, 0.5, 0.0, 0.5], np.float32)[:, None]
 
@@ -126,7 +126,7 @@ def _gates(z, x, wts: GateWeights):
     """:func:`_activations` as four [N,l_h] arrays, each from its own columns of z.
 
     For the forward pass: the cell then fuses with them instead of reading back a stored
-    [N, 4, l_h] (a same-process A/B measured the forward 10% faster, the gradient 3%).
+    [N, 4, l_h] (faster: experiments/PERFORMANCE.md).
     """
     lh = wts.w_ih.shape[0] // 4
     a = [z[:, k * lh:(k + 1) * lh] + x * wts.w_ih[k * lh:(k + 1) * lh]
@@ -205,10 +205,9 @@ def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt
 
 # On CPU, the mazes of a forward pass without gradients (evaluation) run as this many
 # independent chains when the batch divides: one chain's gate maths overlaps the other's
-# matmul. Same-process A/B on micro-batches of 8 mazes: forward 4-7% faster with 2 chains, 2%
-# with 4 (the evaluation loop, forward + metric, 1-5% in interleaved runs); the training
-# forward, whose saves for the backward pass already overlap its matmul, ran 4% slower with 2
-# chains, so it keeps one. Accelerators keep one chain (half-size kernels, twice as many).
+# matmul (measured in experiments/PERFORMANCE.md). The training forward, whose saves for the
+# backward pass already overlap its matmul, keeps one chain, and so do accelerators (half-size
+# kernels, twice as many).
 CPU_EVAL_CHAINS = 2
 
 

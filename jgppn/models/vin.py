@@ -47,7 +47,7 @@ def _max_argmax(q, o):
     l_q = q.shape[-1]
     v = q.max(axis=-1)
     # argmax as a second float max (l_q − j where q hits the max): XLA's variadic argmax
-    # reduce is ~10x slower on CPU than two plain max reductions.
+    # reduce is much slower on CPU than two plain max reductions (experiments/PERFORMANCE.md).
     rank = jnp.where(q == v[..., None], jnp.arange(l_q, 0, -1, dtype=jnp.float32), 0.0)
     return v, (l_q - rank.max(axis=-1)).astype(jnp.int32)
 
