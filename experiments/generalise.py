@@ -7,7 +7,8 @@
 directories. Each planner is evaluated (no training) on fresh test mazes of each size
 (dataset seed 1, ``--mazes`` each), once with its trained K and once with K scaled by the
 size ratio (K' = round(K m' / m)); at its own size on the same number of fresh mazes. Writes
-``table.md`` and ``result.json`` (atomically; finished cells are read back on a rerun).
+``table.md`` and ``generalisation.json`` (atomically; finished cells are read back on a
+rerun; not ``result.json``, which ``experiments.report`` reads as a table of its own).
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
         parser.error(f"--sizes must be integers, got {args.sizes!r}")
     if args.mazes < 1 or not sizes or min(sizes) < 5:
         parser.error("--mazes must be >= 1 and every --sizes entry >= 5")
-    result_path = os.path.join(args.out, "result.json")
+    result_path = os.path.join(args.out, "generalisation.json")
     done = {(r["planner"], r["size"], r["k"]): r for r in (
         read_json(result_path)["rows"] if os.path.exists(result_path) else [])
         if r["mazes"] == args.mazes}
