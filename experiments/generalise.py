@@ -43,6 +43,20 @@ def load_planner(name: str):
     return name, config, params, pretrained_info(name)["trained"]["size"]
 
 
+def fingerprint(params) -> str:
+    """A short hash of the parameters' values: cached cells are reused only for the same
+    planner (a re-exported or further-trained planner of the same name is evaluated anew)."""
+    import hashlib
+
+    import jax
+    import numpy as np
+
+    digest = hashlib.sha1()
+    for leaf in jax.tree.leaves(params):
+        digest.update(np.ascontiguousarray(np.asarray(leaf, np.float32)).tobytes())
+    return digest.hexdigest()[:16]
+
+
 def cells_for(k: int, trained: int, sizes) -> list[tuple[int, str, int]]:
     """(size, mode, K) cells: the trained size once, each larger size fixed and scaled."""
     cells = [(trained, "trained", k)]
@@ -80,7 +94,7 @@ def main(argv=None) -> int:
     if args.mazes < 1 or not sizes or min(sizes) < 5:
         parser.error("--mazes must be >= 1 and every --sizes entry >= 5")
     result_path = os.path.join(args.out, "generalisation.json")
-    done = {(r["planner"], r["size"], r["k"]): r for r in (
+    done = {(r["planner"], r.get("params"), r["size"], r["k"]): r for r in (
         read_json(result_path)["rows"] if os.path.exists(result_path) else [])
         if r["mazes"] == args.mazes}
     rows = []
@@ -90,10 +104,12 @@ def main(argv=None) -> int:
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
+        params_hash = fingerprint(params)
         for size, mode, k in cells_for(config.k, trained, sizes):
-            row = done.get((label, size, k))
+            row = done.get((label, params_hash, size, k))
             if row is None:
-                row = {"planner": label, "model": config.model, "mechanism": config.mechanism,
+                row = {"planner": label, "params": params_hash, "model": config.model,
+                       "mechanism": config.mechanism,
                        "f": config.f, "trained_size": trained, "size": size, "mode": mode,
                        "k": k, "mazes": args.mazes,
                        **evaluate(config, params, size, k, args.mazes)}

@@ -1,6 +1,7 @@
 """experiments.generalise: a trained planner on larger fresh mazes, K fixed and scaled."""
 
 import json
+import shutil
 
 import pytest
 
@@ -38,9 +39,19 @@ def test_run_directory_on_larger_mazes_and_read_back(tmp_path, monkeypatch, caps
         assert 0 <= r["spl"] <= 1
     table = (out / "table.md").read_text()
     assert "| vin7 | 7x7 | 9x9 | scaled | 4 |" in table
+    real_evaluate = generalise.evaluate
     monkeypatch.setattr(generalise, "evaluate", lambda *a, **k: pytest.fail("recomputed"))
     assert generalise.main(argv) == 0  # finished cells are read back
     assert json.loads((out / "generalisation.json").read_text())["rows"] == rows
+    # another planner under the same name (here: another seed): its cells are evaluated anew
+    shutil.rmtree(run)
+    fit(TrainConfig(planner=planner, epochs=1, batch_size=8), dataset, 1, str(run),
+        progress=False)
+    calls = []
+    monkeypatch.setattr(generalise, "evaluate",
+                        lambda *a, **k: calls.append(a) or real_evaluate(*a, **k))
+    assert generalise.main(argv) == 0
+    assert len(calls) == 3
 
 
 def test_bad_sizes_are_named(capsys):
