@@ -24,7 +24,10 @@ import importlib
 import os
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 
+from experiments import variance
 from jgppn import reproduce as rp
 
 STEPS = (("2d-varying-k-f", "varying_k_f"), ("2d-varying-k", "varying_k"),
@@ -62,6 +65,79 @@ def _names(text: str | None, flag: str) -> list[str]:
     return names
 
 
+def run_table(module: str, preset: str, out: str, data_dir: str, chunk, progress: bool) -> int:
+    """One 2D table as ``python -m experiments.<module>`` runs it (its table printed); an
+    exit status (2: bad input)."""
+    experiment = importlib.import_module(f"experiments.{module}").EXPERIMENT
+    try:
+        result = rp.run_experiment(experiment, preset, out, data_dir, progress=progress,
+                                   chunk=rp.parse_chunk(str(chunk)))
+    except ValueError as err:  # ReproduceError, SweepSpecError, SweepError, DatasetError
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out_dir = rp.result_dir(out, experiment.name, preset)
+    with open(os.path.join(out_dir, "table.md")) as handle:
+        print(handle.read())
+    print(f"wrote {out_dir}/ ({result['groups_run']} groups trained, "
+          f"{result['groups_skipped']} read back)")
+    return 0
+
+
+def run_doom(preset: str, out: str, data_dir: str, progress: bool) -> int:
+    """The 3D table (:func:`experiments.doom3d.run`): its run directories under
+    ``OUT/3d-results``, its rendered datasets under ``DATA_DIR/doom3d``, the report's files
+    in ``OUT``; an exit status (2: bad input)."""
+    from experiments import doom3d
+
+    doom_preset = doom3d.PRESETS[preset]
+    doom_out = os.path.join(out, DOOM)
+    try:
+        doom3d.run(doom_preset, out=doom_out, data_root=os.path.join(data_dir, "doom3d"),
+                   progress=progress, results_root=out)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    with open(os.path.join(os.path.abspath(doom_out), f"{doom_preset.name}.md")) as handle:
+        print(handle.read())
+    return 0
+
+
+def write_report(out: str) -> None:
+    """``OUT/REPORT.md`` of every finished table (:func:`experiments.report.build_report`)."""
+    from experiments import report
+    from jgppn.fileio import atomic_open
+
+    path = os.path.join(out, "REPORT.md")
+    results = [r for r in rp.collect_results(out) if r["preset"] in rp.PRESETS]
+    text = report.build_report(results, os.path.dirname(os.path.abspath(path)), out)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
+    print(f"wrote {path}: {len(results)} tables")
+
+
+def plan_steps(preset: str, out: str, data_dir: str, chunk, progress: bool, only, skip,
+               beyond: int) -> list[tuple[str, str, Callable[[], int]]]:
+    """``(name, label, run)`` for every table to run, in order; ``run()`` gives its exit
+    status, ``label`` what the header line adds to the preset."""
+    chosen = [(name, module) for name, module in STEPS
+              if (not only or name in only) and name not in skip]
+    todo = []
+    for name, module in chosen:
+        if module == "variance":
+            step = partial(variance.run, preset, out, data_dir, chunk, progress)
+        else:
+            step = partial(run_table, module, preset, out, data_dir, chunk, progress)
+        todo.append((name, "", step))
+    if beyond and (not only or "variance" in only) and "variance" not in skip:
+        todo.append(("variance", f"--seeds {beyond}",
+                     partial(variance.run, preset, out, data_dir, chunk, progress,
+                             seeds=beyond)))
+    if (not only or DOOM in only) and DOOM not in skip:
+        todo.append((DOOM, "", partial(run_doom, preset, out, data_dir, progress)))
+    return todo
+
+
 def main(argv=None) -> int:
     parser = rp.parser_for("python -m experiments.run_all", __doc__.split("\n")[0])
     parser.add_argument("--only", help="comma list of tables to run (default all)")
@@ -90,27 +166,13 @@ def main(argv=None) -> int:
         beyond = 32 if found["platform"] != "cpu" and args.preset == "paper" else 0
     print(f"devices: {found['count']} x {found['platform']} (memory per device: "
           f"{found['memory_gib'] and round(found['memory_gib'], 1)} GiB); chunk {chunk}")
-    common = ["--preset", args.preset, "--out", args.out, "--data-dir", args.data_dir,
-              "--chunk", chunk] + (["--quiet"] if args.quiet else [])
-    todo = [(name, module, []) for name, module in STEPS
-            if (not only or name in only) and name not in skip]
-    if beyond and (not only or "variance" in only) and "variance" not in skip:
-        todo.append(("variance", "variance", ["--seeds", str(beyond)]))
-    if (not only or DOOM in only) and DOOM not in skip:
-        todo.append((DOOM, "doom3d", None))
     failed = []
-    for name, module, extra in todo:
-        if extra is None:  # the 3D table: its own command line, its run directories inside
-            extra = []     # the results root, its rendered datasets under data-dir/doom3d
-            argv = ["--preset", args.preset, "--out", os.path.join(args.out, DOOM),
-                    "--data-dir", os.path.join(args.data_dir, "doom3d"), "--results",
-                    args.out] + (["--quiet"] if args.quiet else [])
-        else:
-            argv = common + extra
-        print(f"=== {name} ({args.preset}{' ' + ' '.join(extra) if extra else ''})", flush=True)
+    for name, label, step in plan_steps(args.preset, args.out, args.data_dir, chunk,
+                                        not args.quiet, only, skip, beyond):
+        print(f"=== {name} ({args.preset}{' ' + label if label else ''})", flush=True)
         tic = time.perf_counter()
         try:
-            code = importlib.import_module(f"experiments.{module}").main(argv)
+            code = step()
         except Exception as err:  # one broken table must not stop the others
             print(f"error: {name}: {type(err).__name__}: {err}", file=sys.stderr)
             code = 1
@@ -118,9 +180,7 @@ def main(argv=None) -> int:
               f"{time.perf_counter() - tic:.0f} s", flush=True)
         if code != 0:
             failed.append(name)
-    from experiments import report
-
-    report.main(["--out", args.out])
+    write_report(args.out)
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
         return 1

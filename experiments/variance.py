@@ -2,11 +2,12 @@
 
     python -m experiments.variance --preset smoke|cpu|paper [--seeds N] [--out results]
 
-Runs :mod:`experiments.seed_sensitivity` (all seeds of a (model, K) as one vmapped program)
-at the preset below into ``OUT/variance/<preset>/`` (``<preset>-seeds<N>`` with ``--seeds``,
-e.g. 32 seeds on an accelerator: far beyond the paper's 3 and 7, at little extra cost when
-vmapped), then writes the common ``table.md`` / ``result.json`` for the report. The table
-puts the mean ± std over seeds of the final train and validation %Opt next to Table 5's.
+Trains as :mod:`experiments.seed_sensitivity` does (all seeds of a (model, K) as one vmapped
+program; its files, its helpers) at the preset below into ``OUT/variance/<preset>/``
+(``<preset>-seeds<N>`` with ``--seeds``, e.g. 32 seeds on an accelerator: far beyond the
+paper's 3 and 7, at little extra cost when vmapped), then writes the common ``table.md`` /
+``result.json`` for the report. The table puts the mean ± std over seeds of the final train
+and validation %Opt next to Table 5's.
 
 Presets:
 
@@ -24,17 +25,21 @@ from __future__ import annotations
 import os
 import sys
 
+from experiments import seed_sensitivity as ss
 from jgppn import reproduce as rp
 
-ARGS = {
-    "smoke": ["--preset", "smoke", "--size", "7", "--train-size", "32", "--valid-size", "16",
-              "--test-size", "16", "--l-h", "8", "--l-q", "8", "--epochs", "1",
-              "--batch-size", "16", "--eval-batch-size", "16", "--ks", "3", "--fs", "3",
-              "--seeds", "1"],
-    "cpu": ["--preset", "cpu", "--size", "9", "--train-size", "4000", "--valid-size", "500",
-            "--test-size", "500", "--l-h", "32", "--l-q", "64", "--epochs", "10",
-            "--ks", "5,10,15", "--fs", "vin=5,gppn=7", "--seeds", "8"],
-    "paper": ["--preset", "paper"],
+MODELS = ("vin", "gppn")
+MECHANISM = "news"
+LEARNING_RATE = 1e-3
+# What seed_sensitivity writes as its "settings": its own preset, overridden per table preset.
+SETTINGS = {
+    "smoke": {**ss.PRESETS["smoke"], "size": 7, "train_size": 32, "valid_size": 16,
+              "test_size": 16, "l_h": 8, "l_q": 8, "epochs": 1, "batch_size": 16,
+              "eval_batch_size": 16, "ks": "3", "fs": "3", "seeds": 1},
+    "cpu": {**ss.PRESETS["cpu"], "size": 9, "train_size": 4000, "valid_size": 500,
+            "test_size": 500, "l_h": 32, "l_q": 64, "epochs": 10, "ks": "5,10,15",
+            "fs": "vin=5,gppn=7", "seeds": 8},
+    "paper": dict(ss.PRESETS["paper"]),
 }
 NOTES = {
     "smoke": "smoke preset: 7x7, 32/16/16 mazes, 1 epoch, K=3, F=3, l_h = l_q = 8, 1 seed: "
@@ -51,28 +56,95 @@ def main(argv=None) -> int:
     parser = rp.parser_for("python -m experiments.variance", __doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, help="seed count instead of the preset's")
     args = parser.parse_args(argv)
+    return run(args.preset, args.out, args.data_dir, args.chunk, not args.quiet, args.seeds)
+
+
+def run(preset: str = "cpu", out: str = "results", data_dir: str = "data", chunk="auto",
+        progress: bool = True, seeds: int | None = None) -> int:
+    """Table 5 at ``preset`` into ``OUT/variance/<tag>/``; an exit status (2: bad input).
+
+    ``chunk``: runs at once per device (``auto``, ``all`` or an int, as text or not);
+    ``seeds``: a seed count instead of the preset's (the tag becomes ``<preset>-seeds<N>``).
+    """
     try:
-        rp.check_preset(args.preset)
-        if args.seeds is not None and args.seeds < 1:
-            raise rp.ReproduceError(f"--seeds must be >= 1, got {args.seeds}")
-        rp.parse_chunk(args.chunk)
+        rp.check_preset(preset)
+        if seeds is not None and seeds < 1:
+            raise rp.ReproduceError(f"--seeds must be >= 1, got {seeds}")
+        chunk = rp.parse_chunk(str(chunk))
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from experiments import seed_sensitivity
-
-    tag = args.preset if args.seeds is None else f"{args.preset}-seeds{args.seeds}"
-    out_dir = rp.result_dir(args.out, "variance", tag)
-    inner = [*ARGS[args.preset], "--out", out_dir, "--resume", "--data-dir", args.data_dir,
-             "--chunk", args.chunk, "--models", "vin,gppn"]
-    if args.seeds is not None:
-        inner += ["--seeds", str(args.seeds)]
-    if args.quiet:
-        inner.append("--quiet")
-    code = seed_sensitivity.main(inner)
+    tag = preset if seeds is None else f"{preset}-seeds{seeds}"
+    out_dir = rp.result_dir(out, "variance", tag)
+    settings = {**SETTINGS[preset], **({} if seeds is None else {"seeds": seeds})}
+    settings.update(models=",".join(MODELS), mechanisms=MECHANISM, lr=LEARNING_RATE,
+                    preset=preset)
+    code = run_seeds(settings, out_dir, data_dir, chunk, progress)
     if code != 0:
         return code
-    return write_common(out_dir, args.preset, tag, args.seeds)
+    return write_common(out_dir, preset, tag, seeds)
+
+
+def run_seeds(settings: dict, out_dir: str, data_dir: str, chunk, progress: bool) -> int:
+    """:mod:`experiments.seed_sensitivity`'s runs and files for ``settings`` (its layout):
+    for each model and K, all seeds as one vmapped group under ``out_dir`` (resumed), then
+    ``seed_sensitivity.json`` / ``.md`` and ``curves.png``; an exit status."""
+    from jgppn.fileio import atomic_open, write_json
+    from jgppn.sweep import run_sweep, summarize
+    from jgppn.sweep_spec import SweepSpec
+
+    tables = ss.paper_tables()
+    try:
+        ks = [int(v) for v in str(settings["ks"]).split(",") if v.strip()]
+        fs = ss._fs_choice(str(settings["fs"]), list(MODELS))
+        plan = []  # (spec, run directory): all validated before anything is compiled
+        for model in MODELS:
+            for k in ks:
+                f = fs.get(model) or ss.best_f(tables, model, k, MECHANISM)
+                spec = SweepSpec.from_dict(dict(  # the flat spec keys
+                    name=f"seeds-{model}-{MECHANISM}-k{k}", models=[model],
+                    mechanisms=[MECHANISM], sizes=[settings["size"]], ks=[k], fs=[f],
+                    l_hs=[settings["l_h"]], l_qs=[settings["l_q"]], seeds=settings["seeds"],
+                    learning_rates=[settings["lr"]], epochs=settings["epochs"],
+                    batch_size=settings["batch_size"],
+                    eval_batch_size=settings["eval_batch_size"], data=None,
+                    train_size=settings["train_size"], valid_size=settings["valid_size"],
+                    test_size=settings["test_size"], data_seed=0, data_dir=data_dir))
+                plan.append((spec, os.path.join(out_dir, f"{model}-{MECHANISM}-k{k}-f{f}")))
+        entries = []
+        for spec, run_dir in plan:
+            result = run_sweep(spec, run_dir, resume=True, chunk=chunk, progress=progress)
+            (summary,) = summarize(result.rows)
+            (history,) = result.histories.values()
+            group = spec.groups()[0]
+            entries.append({
+                "model": group.model, "mechanism": group.mechanism, "k": group.k,
+                "f": group.f, "seeds": summary["seeds"], "num_diverged": summary["num_diverged"],
+                "final_train_opt": summary["final_train_opt"],
+                "final_val_opt": summary["final_val_opt"], "test_opt": summary["test_opt"],
+                "best_val_opt": summary["best_val_opt"],
+                "val_opt_curves": history["val_opt"].tolist(),
+                "train_opt_curves": history["train_opt"].tolist(),
+                "paper": {**ss.paper_variance(tables, group.model, group.k, group.mechanism),
+                          "seven_run_test": ss.paper_seven_runs(tables, group.model,
+                                                                group.mechanism)},
+                "dir": run_dir})
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    os.makedirs(out_dir, exist_ok=True)
+    write_json(os.path.join(out_dir, "seed_sensitivity.json"),
+               {"settings": settings, "entries": entries})
+    text = ss.markdown(entries, settings)
+    with atomic_open(os.path.join(out_dir, "seed_sensitivity.md"), "w") as handle:
+        handle.write(text)
+    png = os.path.join(out_dir, "curves.png")
+    ss.plot_curves(png, entries, f"Per-seed validation %Opt ({settings['preset']} preset, "
+                                 f"{settings['train_size']} training mazes, "
+                                 f"{settings['size']}x{settings['size']})")
+    print(text)
+    print(f"wrote {png}")
+    return 0
 
 
 def write_common(out_dir: str, preset: str, tag: str, seeds: int | None) -> int:

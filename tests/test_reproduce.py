@@ -225,14 +225,43 @@ def test_long_presets_plan_valid_specs(preset):
     assert variance.NOTES[preset].startswith(f"{preset} preset")
 
 
-def test_run_all_runs_the_3d_table_with_its_own_flags(monkeypatch, tmp_path):
-    from experiments import doom3d, report, run_all
+def test_run_all_runs_the_3d_table_with_its_own_directories(monkeypatch, tmp_path, capsys):
+    from experiments import doom3d, run_all
 
     seen = []
-    monkeypatch.setattr(doom3d, "main", lambda argv: seen.append(argv) or 0)
-    monkeypatch.setattr(report, "main", lambda argv: 0)
+
+    def fake_run(preset, out, data_root, progress, results_root):
+        seen.append((preset.name, out, data_root, progress, results_root))
+        os.makedirs(out)
+        with open(os.path.join(out, f"{preset.name}.md"), "w") as handle:
+            handle.write("the 3D table\n")
+
+    monkeypatch.setattr(doom3d, "run", fake_run)
+    monkeypatch.setattr(run_all, "write_report", lambda out: None)
     out, data = str(tmp_path / "res"), str(tmp_path / "data")
     assert run_all.main(["--preset", "smoke", "--only", "3d-results", "--out", out,
                          "--data-dir", data, "--quiet"]) == 0
-    assert seen == [["--preset", "smoke", "--out", os.path.join(out, "3d-results"),
-                     "--data-dir", os.path.join(data, "doom3d"), "--results", out, "--quiet"]]
+    assert seen == [("smoke", os.path.join(out, "3d-results"), os.path.join(data, "doom3d"),
+                     False, out)]
+    assert "=== 3d-results (smoke)" in capsys.readouterr().out
+
+
+def test_run_all_calls_each_table_with_keywords_not_argv(monkeypatch, tmp_path, capsys):
+    """The 2D tables get the preset, directories and chunk; --seeds-beyond reruns Table 5."""
+    from experiments import run_all, variance
+
+    calls = []
+    monkeypatch.setattr(run_all, "run_table", lambda *a: calls.append(("table", a)) or 0)
+    monkeypatch.setattr(variance, "run", lambda *a, **k: calls.append(("variance", a, k)) or 0)
+    monkeypatch.setattr(run_all, "write_report", lambda out: calls.append(("report", out)))
+    out, data = str(tmp_path / "res"), str(tmp_path / "data")
+    assert run_all.main(["--preset", "smoke", "--only", "2d-varying-k,variance", "--out", out,
+                         "--data-dir", data, "--chunk", "2", "--seeds-beyond", "4"]) == 0
+    assert calls == [("table", ("varying_k", "smoke", out, data, "2", True)),
+                     ("variance", ("smoke", out, data, "2", True), {}),
+                     ("variance", ("smoke", out, data, "2", True), {"seeds": 4}),
+                     ("report", out)]
+    assert "=== variance (smoke --seeds 4)" in capsys.readouterr().out
+    monkeypatch.setattr(run_all, "run_table", lambda *a: 2)
+    assert run_all.main(["--preset", "smoke", "--only", "2d-varying-k", "--out", out]) == 1
+    assert "failed: 2d-varying-k" in capsys.readouterr().err
