@@ -12,17 +12,25 @@ reports) and of the selected model's test %Opt, next to the paper's numbers, and
 ``DIR/seed_sensitivity.json``, ``DIR/seed_sensitivity.md`` and ``DIR/curves.png`` (per-seed
 validation %Opt learning curves).
 
-Presets (flags given explicitly override them):
+Presets (flags given explicitly override them). ``smoke``, ``cpu`` and ``paper`` are the scales
+of the same names in :data:`jgppn.reproduce.SCALES` (maze size, data, widths, epochs, batch
+sizes), which every reproduction uses, plus what a seed study adds (seeds, K, F); the others
+are this study's own:
 
-- ``smoke``: 7x7 mazes, 128 training mazes, tiny planners, 3 epochs: a minute, checks the
-  pipeline, numbers meaningless.
-- ``cpu``: 15x15, 1k/200/200 mazes, l_h 32 / l_q 64 (smaller than the paper's 150 / 600),
-  8 epochs, 4 seeds: a few CPU hours; shows the trend, not the paper's values.
-- ``paper``: Table 5's setting: 15x15, 100k/10k/10k mazes, l_h 150, l_q 600, 30 epochs,
-  3 seeds, K in 5, 10, 15, 20: accelerator-sized.
-- ``appendix``: the appendix's 7-run table: K=20, F=3 (VIN, Hyper-VIN) / 11 (GPPN), half the
-  hidden sizes (l_h 75, l_q 300), 25k/5k/5k mazes, 30 epochs, 7 seeds (add ``hypervin`` to
-  ``--models`` for its third row).
+- ``smoke``: reproduce's smoke scale (7x7, 32/16/16 mazes, tiny planners, 1 epoch), 3 seeds,
+  K=3, F=3: seconds, checks the pipeline, numbers meaningless.
+- ``cpu``: reproduce's cpu scale (9x9, 4k/500/500 mazes, l_h 32 / l_q 64, 10 epochs), NEWS,
+  K in 5, 10, 15, that scale's best F per model (VIN 5, GPPN 7, Hyper-VIN 3), 8 seeds,
+  evaluation in batches of 100 (they divide the 500-maze splits): Table 5's cpu run
+  (``experiments.variance --preset cpu``).
+- ``paper``: reproduce's paper scale with Table 5's data: 15x15, 100k/10k/10k mazes, l_h 150,
+  l_q 600, 30 epochs, 3 seeds, K in 5, 10, 15, 20, the paper's best F per K: accelerator-sized.
+- ``cpu-15x15`` (called ``cpu`` here before it meant reproduce's cpu scale): 15x15, 1k/200/200
+  mazes, l_h 32 / l_q 64, 8 epochs, 4 seeds, K in 5, 10: a few CPU hours; shows the trend,
+  not the paper's values.
+- ``appendix``: the appendix's 7-run table: reproduce's paper scale (25k/5k/5k mazes, 30
+  epochs) with K=20, F=3 (VIN, Hyper-VIN) / 11 (GPPN), half the hidden sizes (l_h 75, l_q
+  300), 7 seeds (add ``hypervin`` to ``--models`` for its third row).
 """
 
 from __future__ import annotations
@@ -32,17 +40,33 @@ import json
 import os
 import sys
 
+
+def _scale_preset(name: str, **changes) -> dict:
+    """The settings of reproduce's scale ``name``, then a seed study's ``changes``."""
+    from jgppn.reproduce import SCALES
+
+    scale = SCALES[name]
+    best = sorted({f for _, f in scale.best.values()}) if scale.best else []
+    fs = ("best" if not best else str(best[0]) if len(best) == 1
+          else ",".join(f"{model}={f}" for model, (_, f) in scale.best.items()))
+    return {"size": scale.size, "train_size": scale.train_size,
+            "valid_size": scale.valid_size, "test_size": scale.test_size, "l_h": scale.l_h,
+            "l_q": scale.l_q, "epochs": scale.epochs, "seeds": scale.seeds,
+            "ks": ",".join(map(str, scale.ks)), "fs": fs, "batch_size": scale.batch_size,
+            "eval_batch_size": scale.eval_batch_size, **changes}
+
+
+# The presets of the module doc: settings named after the flags they default.
 PRESETS = {
-    "smoke": dict(size=7, train_size=128, valid_size=32, test_size=32, l_h=8, l_q=8,
-                  epochs=3, seeds=3, ks="4", fs="3", batch_size=16, eval_batch_size=64),
-    "cpu": dict(size=15, train_size=1000, valid_size=200, test_size=200, l_h=32, l_q=64,
-                epochs=8, seeds=4, ks="5,10", fs="best", batch_size=32, eval_batch_size=100),
-    "paper": dict(size=15, train_size=100000, valid_size=10000, test_size=10000, l_h=150,
-                  l_q=600, epochs=30, seeds=3, ks="5,10,15,20", fs="best", batch_size=32,
-                  eval_batch_size=128),
-    "appendix": dict(size=15, train_size=25000, valid_size=5000, test_size=5000, l_h=75,
-                     l_q=300, epochs=30, seeds=7, ks="20", fs="vin=3,gppn=11,hypervin=3",
-                     batch_size=32, eval_batch_size=128),
+    "smoke": _scale_preset("smoke", seeds=3),
+    "cpu": _scale_preset("cpu", seeds=8, eval_batch_size=100),
+    "paper": _scale_preset("paper", train_size=100000, valid_size=10000, test_size=10000,
+                           seeds=3, ks="5,10,15,20", fs="best"),
+    "cpu-15x15": dict(size=15, train_size=1000, valid_size=200, test_size=200, l_h=32, l_q=64,
+                      epochs=8, seeds=4, ks="5,10", fs="best", batch_size=32,
+                      eval_batch_size=100),
+    "appendix": _scale_preset("paper", l_h=75, l_q=300, seeds=7, ks="20",
+                              fs="vin=3,gppn=11,hypervin=3"),
 }
 DEFAULT_F = {"vin": 5, "gppn": 9, "hypervin": 3}
 PAPER_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
@@ -201,8 +225,10 @@ def main(argv=None) -> int:
     settings.update(models=args.models, mechanisms=args.mechanisms, lr=args.lr,
                     preset=args.preset)
 
+    from jgppn.models import PlannerConfig
     from jgppn.sweep import run_sweep, summarize
-    from jgppn.sweep_spec import SweepSpec
+    from jgppn.sweep_spec import DataSpec, SweepSpec
+    from jgppn.training import TrainConfig
 
     tables = paper_tables()
     try:
@@ -216,16 +242,20 @@ def main(argv=None) -> int:
             for model in models:
                 for k in ks:
                     f = fs.get(model) or best_f(tables, model, k, mechanism)
+                    planner = PlannerConfig(model=model, mechanism=mechanism, k=k, f=f,
+                                            l_h=settings["l_h"], l_q=settings["l_q"])
                     spec = SweepSpec(
-                        name=f"seeds-{model}-{mechanism}-k{k}", models=[model],
-                        mechanisms=[mechanism], sizes=[settings["size"]], ks=[k], fs=[f],
-                        l_hs=[settings["l_h"]], l_qs=[settings["l_q"]], seeds=settings["seeds"],
-                        learning_rates=[args.lr], epochs=settings["epochs"],
-                        batch_size=settings["batch_size"],
-                        eval_batch_size=settings["eval_batch_size"], data=args.data,
-                        train_size=settings["train_size"], valid_size=settings["valid_size"],
-                        test_size=settings["test_size"], data_seed=args.data_seed,
-                        data_dir=args.data_dir)
+                        name=f"seeds-{model}-{mechanism}-k{k}",
+                        base=TrainConfig(planner=planner, epochs=settings["epochs"],
+                                         batch_size=settings["batch_size"],
+                                         eval_batch_size=settings["eval_batch_size"]),
+                        grid={"seed": list(range(settings["seeds"])),
+                              "learning_rate": [args.lr]},
+                        data=DataSpec(path=args.data, size=settings["size"],
+                                      train_size=settings["train_size"],
+                                      valid_size=settings["valid_size"],
+                                      test_size=settings["test_size"], seed=args.data_seed,
+                                      dir=args.data_dir))
                     plan.append((spec, os.path.join(args.out, f"{model}-{mechanism}-k{k}-f{f}")))
         entries = []
         for spec, out_dir in plan:

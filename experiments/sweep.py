@@ -2,13 +2,17 @@
 
     python -m experiments.sweep SPEC.json --out DIR [--resume]
     python -m experiments.sweep --models vin,gppn --ks 10,20 --fs vin=5 --fs gppn=9 \
-        --seeds 3 --lrs 1e-3,5e-3 --epochs 30 --out DIR
+        --seeds 3 --lrs 1e-3,5e-3 --epochs 30 --set base.planner.remat=1 --out DIR
 
-Flags override the keys of SPEC.json. Grid flags take comma lists; ``--ks/--fs/--l-hs/--l-qs``
-may be repeated as ``MODEL=v1,v2`` for per-model values. ``--seeds N`` means seeds 0..N-1,
-``--seeds 3,7,9`` an explicit list. Writes ``DIR/results.jsonl`` (a row per run),
-``DIR/summary.md`` and ``DIR/summary.json`` (mean ± std over seeds per configuration); see
-:mod:`jgppn.sweep` for the other files. A bad spec is refused before anything is compiled.
+SPEC.json is a :class:`jgppn.sweep_spec.SweepSpec` file (its module doc shows the format; flat
+files of format 1, from before, are read too). Flags override its settings. Grid flags take comma
+lists; ``--ks/--fs/--l-hs/--l-qs`` may be repeated as ``MODEL=v1,v2`` for per-model values.
+``--seeds N`` means seeds 0..N-1, ``--seeds 3,7,9`` an explicit list. ``--set KEY=VALUE``
+(repeatable) sets any setting by its place in the spec (``base.planner.impl=conv``,
+``grid.l_h=[32,64]``, ``data.seed=3``); VALUE is JSON, or else a string. Writes
+``DIR/results.jsonl`` (a row per run), ``DIR/summary.md`` and ``DIR/summary.json`` (mean ± std
+over seeds per configuration); see :mod:`jgppn.sweep` for the other files. A bad spec is
+refused before anything is compiled.
 
 Multi-host: start the same command on every host with ``--coordinator HOST:PORT
 --num-processes N --process-id I`` (JAX's own distributed runtime); process 0 writes.
@@ -20,7 +24,9 @@ import argparse
 import json
 import sys
 
-GRID_FLAGS = {  # flag dest -> (spec key, element type)
+# Flags of the grid and of common settings; each sets the flat spec key of its name (the
+# grid axis named without the "s", see jgppn.sweep_spec.FLAT_KEYS). --set reaches the rest.
+GRID_FLAGS = {  # flag dest -> (flat spec key, element type)
     "models": ("models", str), "mechanisms": ("mechanisms", str), "sizes": ("sizes", int),
     "ks": ("ks", int), "fs": ("fs", int), "l_hs": ("l_hs", int), "l_qs": ("l_qs", int),
     "lrs": ("learning_rates", float), "max_grad_norms": ("max_grad_norms", float),
@@ -73,34 +79,63 @@ def add_spec_flags(parser: argparse.ArgumentParser) -> None:
     for dest, kind in SCALAR_FLAGS.items():
         group.add_argument("--" + dest.replace("_", "-"), dest=dest, type=kind)
     group.add_argument("--mask-walls", action="store_true", default=None)
+    group.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="any setting by its place in the spec, e.g. base.planner.remat=1 "
+                            "or grid.l_h=[32,64] (VALUE: JSON, else a string); repeatable")
 
 
-def spec_dict_from_args(args) -> dict:
-    """The spec dict: SPEC file keys, then every flag given."""
-    raw = {}
-    if args.spec:
-        try:
-            with open(args.spec) as handle:
-                raw = json.load(handle)
-        except OSError as err:
-            raise FlagError(f"sweep spec {args.spec}: cannot read it ({err})") from None
-        except json.JSONDecodeError as err:
-            raise FlagError(f"sweep spec {args.spec}: not valid JSON ({err})") from None
-        if not isinstance(raw, dict):
-            raise FlagError(f"sweep spec {args.spec}: expected a JSON object")
+def parse_set(text: str) -> dict:
+    """``"base.planner.remat=1"`` -> ``{"base": {"planner": {"remat": 1}}}``: the value as
+    JSON, or else as a string."""
+    key, sep, value = text.partition("=")
+    parts = key.strip().split(".")
+    if not sep or not all(parts):
+        raise FlagError(f"--set: expected KEY=VALUE (e.g. base.planner.remat=1), got {text!r}")
+    try:
+        value = json.loads(value)
+    except json.JSONDecodeError:
+        pass
+    for part in reversed(parts):
+        value = {part: value}
+    return value
+
+
+def _merge(into: dict, changes: dict) -> dict:
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = value
+    return into
+
+
+def spec_changes_from_args(args) -> dict:
+    """Every flag given, as keywords of :meth:`SweepSpec.replace` (flat keys, and the nested
+    parts that ``--set`` names)."""
+    changes = {}
     for dest, (key, kind) in GRID_FLAGS.items():
         value = getattr(args, dest)
         if value is not None:
             texts = value if isinstance(value, list) else [value]
-            raw[key] = parse_grid(texts, kind, dest.replace("_", "-"))
+            changes[key] = parse_grid(texts, kind, dest.replace("_", "-"))
     if args.seeds is not None:
-        raw["seeds"] = parse_seeds(args.seeds)
+        changes["seeds"] = parse_seeds(args.seeds)
     for dest in SCALAR_FLAGS:
         if getattr(args, dest) is not None:
-            raw[dest] = getattr(args, dest)
+            changes[dest] = getattr(args, dest)
     if args.mask_walls:
-        raw["mask_walls"] = True
-    return raw
+        changes["mask_walls"] = True
+    for text in args.set or ():
+        _merge(changes, parse_set(text))
+    return changes
+
+
+def spec_from_args(args, changes: dict):
+    """The SweepSpec: SPEC's (or the defaults), then ``changes``; every check done."""
+    from jgppn.sweep_spec import SweepSpec
+
+    spec = SweepSpec.from_file(args.spec) if args.spec else SweepSpec()
+    return spec.replace(**changes) if changes else spec
 
 
 def add_run_flags(parser: argparse.ArgumentParser) -> None:
@@ -149,16 +184,12 @@ def main(argv=None) -> int:
     add_run_flags(parser)
     args = parser.parse_args(argv)
     try:
-        raw = spec_dict_from_args(args)
+        changes = spec_changes_from_args(args)
         chunk = parse_chunk(args.chunk)
         init_distributed(args)  # jgppn's imports initialise the JAX backend: do this first
         from jgppn.sweep import run_sweep
-        from jgppn.sweep_spec import SweepSpec
 
-        try:
-            spec = SweepSpec.from_dict(raw)  # every check, before any compilation
-        except ValueError as err:
-            raise FlagError(f"{args.spec}: {err}" if args.spec else str(err)) from None
+        spec = spec_from_args(args, changes)  # every check, before any compilation
         result = run_sweep(spec, args.out, resume=args.resume, chunk=chunk,
                            progress=not args.quiet)
     except ValueError as err:

@@ -147,9 +147,10 @@ LATER_SPEC_KEYS = ("micro_batch",)
 
 
 def spec_key(spec: SweepSpec) -> str:
-    """``spec.name`` plus a hash of everything else that changes results (not data_dir)."""
-    defaults = SweepSpec().to_dict()
-    body = {k: v for k, v in spec.to_dict().items() if k not in ("name", "data_dir")
+    """``spec.name`` plus a hash of everything else that changes results (not data_dir), in
+    the spec's flat form (:meth:`SweepSpec.flat_dict`), so that keys stay as they were."""
+    defaults = SweepSpec().flat_dict()
+    body = {k: v for k, v in spec.flat_dict().items() if k not in ("name", "data_dir")
             and not (k in LATER_SPEC_KEYS and v == defaults[k])}
     digest = hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:8]
     return f"{spec.name}-{digest}"
@@ -157,11 +158,14 @@ def spec_key(spec: SweepSpec) -> str:
 
 def make_spec(scale: Scale, name: str, **changes) -> SweepSpec:
     """A SweepSpec at ``scale`` (size, data, widths, epochs, seeds), then ``changes``."""
-    base = dict(name=name, sizes=[scale.size], l_hs=[scale.l_h], l_qs=[scale.l_q],
-                seeds=scale.seeds, epochs=scale.epochs, batch_size=scale.batch_size,
-                eval_batch_size=scale.eval_batch_size, train_size=scale.train_size,
-                valid_size=scale.valid_size, test_size=scale.test_size)
-    return SweepSpec(**{**base, **changes})
+    spec = SweepSpec(
+        name=name, grid={"seed": list(range(scale.seeds))},
+        base={"epochs": scale.epochs, "batch_size": scale.batch_size,
+              "eval_batch_size": scale.eval_batch_size,
+              "planner": {"l_h": scale.l_h, "l_q": scale.l_q}},
+        data={"size": scale.size, "train_size": scale.train_size,
+              "valid_size": scale.valid_size, "test_size": scale.test_size})
+    return spec.replace(**changes) if changes else spec
 
 
 def kf_grid_specs(scale: Scale, models: Sequence[str] = ("vin", "gppn")) -> tuple:

@@ -42,9 +42,10 @@ from tests.test_doom_model import synthetic_views, tiny_config, write_synthetic_
 CONFIG = TrainConfig(planner=PlannerConfig(model="gppn", mechanism="news", k=3, f=3, l_h=8),
                      epochs=2, batch_size=8, eval_batch_size=24)
 HP = HParams(learning_rate=3e-3)
-SPEC = dict(models=["vin"], sizes=[7], ks=[4], fs=[3], l_hs=[8], l_qs=[8], seeds=2,
-            learning_rates=[3e-3], epochs=1, batch_size=16, eval_batch_size=32,
-            train_size=64, valid_size=24, test_size=24)
+SPEC = {"base": {"epochs": 1, "batch_size": 16, "eval_batch_size": 32,
+                 "planner": {"model": "vin", "k": 4, "f": 3, "l_h": 8, "l_q": 8}},
+        "grid": {"seed": [0, 1], "learning_rate": [3e-3]},
+        "data": {"size": 7, "train_size": 64, "valid_size": 24, "test_size": 24}}
 
 
 class Sink:

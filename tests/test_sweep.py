@@ -23,9 +23,10 @@ from jgppn.training import HParams, make_train
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "sweep_two_process_worker.py")
 # Tiny VIN on 7x7 mazes; lr 1e30 diverges in the first epoch.
-SPEC = dict(models=["vin"], sizes=[7], ks=[4], fs=[3], l_hs=[8], l_qs=[8], seeds=3,
-            learning_rates=[3e-3, 1e30], epochs=2, batch_size=16, eval_batch_size=32,
-            train_size=64, valid_size=24, test_size=24)
+SPEC = {"base": {"epochs": 2, "batch_size": 16, "eval_batch_size": 32,
+                 "planner": {"model": "vin", "k": 4, "f": 3, "l_h": 8, "l_q": 8}},
+        "grid": {"seed": [0, 1, 2], "learning_rate": [3e-3, 1e30]},
+        "data": {"size": 7, "train_size": 64, "valid_size": 24, "test_size": 24}}
 NUMERIC = ("best_val_loss", "best_val_opt", "best_val_suc", "test_loss", "test_opt",
            "test_suc", "final_train_opt", "final_val_opt", "best_val_spl", "test_spl")
 
@@ -63,9 +64,10 @@ def swept(spec, dataset, tmp_path_factory):
 
 
 def test_spec_grid_groups_and_runs():
-    spec = SweepSpec.from_dict({"models": ["vin", "gppn"], "ks": {"vin": [5, 10], "gppn": [5]},
-                                "fs": [3, 5], "l_qs": [8, 16], "seeds": 3,
-                                "learning_rates": [1e-3, 5e-3]})
+    spec = SweepSpec.from_dict({"grid": {"model": ["vin", "gppn"],
+                                         "k": {"vin": [5, 10], "gppn": [5]}, "f": [3, 5],
+                                         "l_q": [8, 16], "seed": [0, 1, 2],
+                                         "learning_rate": [1e-3, 5e-3]}})
     groups = spec.groups()
     # VIN: 2 K x 2 F x 2 l_q; GPPN: 1 K x 2 F (l_q collapsed: GPPN has none)
     assert len(groups) == 8 + 2
@@ -75,32 +77,43 @@ def test_spec_grid_groups_and_runs():
     assert len(runs) == 6 and [r["seed"] for r in runs[:3]] == [0, 1, 2]
     assert runs[3]["learning_rate"] == 5e-3
     assert SweepSpec.from_dict(spec.to_dict()) == spec
-    assert SweepSpec.from_dict({"mechanisms": "differential_drive"}).mechanisms == ("diffdrive",)
+    assert SweepSpec(grid={"mechanism": "differential_drive"}).grid["mechanism"] == (
+        "diffdrive",)
     assert spec.train_config(groups[0]).micro_batch == 0
-    assert spec.replace(micro_batch=4).train_config(groups[0]).micro_batch == 4
+    assert spec.replace(base={"micro_batch": 4}).train_config(groups[0]).micro_batch == 4
 
 
 @pytest.mark.parametrize("raw, match", [
-    ({"modles": ["vin"]}, "unknown key.*modles"),
-    ({"ks": []}, "ks=\\[\\]: empty grid"),
-    ({"learning_rates": [1e-3, 0.0]}, "learning_rates.*out of range"),
-    ({"learning_rates": [-1e-3]}, "learning_rates.*out of range"),
-    ({"learning_rates": [float("nan")]}, "learning_rates.*out of range"),
-    ({"fs": [3, 4]}, "fs=\\[3, 4\\]: 4 is even"),
-    ({"ks": [0]}, "ks=\\[0\\]: 0 is below the minimum 1"),
-    ({"models": ["vin", "resnet"]}, "unknown model 'resnet'"),
-    ({"mechanisms": ["hex"]}, "unknown mechanism 'hex'"),
-    ({"seeds": 0}, "seeds=0: a seed count must be >= 1"),
-    ({"seeds": [1, 1]}, "seeds.*duplicate"),
-    ({"rmsprop_decays": [1.0]}, "rmsprop_decays.*out of range"),
-    ({"sizes": [3]}, "sizes=\\[3\\]"),
-    ({"optimizer": "lbfgs"}, "optimizer='lbfgs'"),
-    ({"epochs": 0}, "epochs=0"),
-    ({"fs": {"vin": [3]}}, "fs=.*models \\['vin'\\] are not in models"),
-    ({"models": ["vin", "gppn"], "ks": {"vin": [3]}}, "no values for models \\['gppn'\\]"),
-    ({"train_size": 8}, "train_size=8: must be an integer >= 32"),
-    ({"data": "x_{nope}.npz"}, "data=.*only \\{mechanism\\} and \\{size\\}"),
-    ({"micro_batch": -1}, "micro_batch=-1: must be an integer >= 0"),
+    ({"grid": {"modles": ["vin"]}}, "unknown key.*modles"),
+    ({"bsae": {}}, "unknown key.*bsae"),
+    ({"base": {"epoch": 3}}, "base: unknown key.*epoch"),
+    ({"grid": {"k": []}}, "grid.k=\\[\\]: empty grid"),
+    ({"grid": {"learning_rate": [1e-3, 0.0]}}, "learning_rate.*out of range"),
+    ({"grid": {"learning_rate": [-1e-3]}}, "learning_rate.*out of range"),
+    ({"grid": {"learning_rate": [float("nan")]}}, "learning_rate.*out of range"),
+    ({"grid": {"f": [3, 4]}}, "grid.f=\\[3, 4\\]: f must be odd"),
+    ({"grid": {"k": [0]}}, "grid.k=\\[0\\]: k must be an integer >= 1, got 0"),
+    ({"grid": {"model": ["vin", "resnet"]}}, "unknown model 'resnet'"),
+    ({"grid": {"mechanism": ["hex"]}}, "unknown mechanism 'hex'"),
+    ({"grid": {"seed": 3}}, "grid.seed=3: a bare number is ambiguous"),
+    ({"grid": {"seed": [1, 1]}}, "grid.seed.*duplicate"),
+    ({"grid": {"rmsprop_decay": [1.0]}}, "rmsprop_decay.*out of range"),
+    ({"grid": {"size": [3]}}, "grid.size=\\[3\\]"),
+    ({"data": {"size": 3}}, "data.size=3"),
+    ({"base": {"optimizer": "lbfgs"}}, "base.optimizer='lbfgs'"),
+    ({"base": {"epochs": 0}}, "base.epochs=0: must be an integer >= 1"),
+    ({"base": {"mask_walls": "yes"}}, "base.mask_walls='yes': must be true or false"),
+    ({"base": {"planner": {"gppn_gate": "half"}}}, "base.planner.gppn_gate='half'"),
+    ({"base": {"planner": {"remat": -3}}}, "base.planner.remat=-3"),
+    ({"base": {"planner": {"k": 3}}, "grid": {"k": [4]}}, "base.planner.k=3: .*one place"),
+    ({"grid": {"f": {"vin": [3]}}}, "grid.f=.*models \\['vin'\\] are not in the model axis"),
+    ({"grid": {"model": ["vin", "gppn"], "k": {"vin": [3]}}},
+     "no values for models \\['gppn'\\]"),
+    ({"data": {"train_size": 8}}, "data.train_size=8: must be an integer >= 32"),
+    ({"data": {"path": "x_{nope}.npz"}}, "data.path=.*only \\{mechanism\\} and \\{size\\}"),
+    ({"base": {"micro_batch": -1}}, "base.micro_batch=-1: must be an integer >= 0"),
+    ({"format": 3}, "format=3: this code reads format 2"),
+    ({"grid": {}, "epochs": 3}, "unknown key.*'epochs' is a flat .* base.epochs"),
 ])
 def test_bad_specs_raise_one_clear_error(raw, match):
     with pytest.raises(SweepSpecError, match=match):
@@ -119,7 +132,7 @@ def test_bad_spec_file_and_cli_fail_before_compiling(tmp_path, monkeypatch, caps
     monkeypatch.setattr(sweep_lib, "run_sweep", must_not_run)
     monkeypatch.setattr(sweep_lib, "programs", must_not_run)
     assert sweep_cli.main(["--models", "vin", "--fs", "4", "--out", str(tmp_path / "o")]) == 2
-    assert "fs=[4]: 4 is even" in capsys.readouterr().err
+    assert "fs=[4]: f must be odd" in capsys.readouterr().err
     assert sweep_cli.main(["--ks", "vin=5", "--ks", "7", "--out", str(tmp_path / "o")]) == 2
     assert "mix of per-model" in capsys.readouterr().err
     assert sweep_cli.main(["--micro-batch", "-2", "--out", str(tmp_path / "o")]) == 2
@@ -129,14 +142,17 @@ def test_bad_spec_file_and_cli_fail_before_compiling(tmp_path, monkeypatch, caps
 
 def test_resume_accepts_a_spec_file_from_before_new_keys(tmp_path):
     """A sweep directory started before ``micro_batch`` existed resumes (its default is
-    filled in); a real difference is still refused, naming the key."""
-    spec = SweepSpec.from_dict({"models": ["vin"], "epochs": 2})
+    filled in), in the nested and in the flat (version 1) form; a real difference is still
+    refused, naming the key."""
+    spec = SweepSpec.from_dict({"base": {"planner": {"model": "vin"}, "epochs": 2}})
     old = spec.to_dict()
-    del old["micro_batch"]
-    (tmp_path / "spec.json").write_text(json.dumps(old))
-    sweep_lib._check_spec_file(str(tmp_path), spec, resume=True)
-    with pytest.raises(SweepError, match="epochs: 2 -> 3"):
-        sweep_lib._check_spec_file(str(tmp_path), spec.replace(epochs=3), resume=True)
+    del old["base"]["micro_batch"]
+    flat = {k: v for k, v in spec.flat_dict().items() if k != "micro_batch"}
+    for before in (old, flat):
+        (tmp_path / "spec.json").write_text(json.dumps(before))
+        sweep_lib._check_spec_file(str(tmp_path), spec, resume=True)
+        with pytest.raises(SweepError, match="base.epochs: 2 -> 3"):
+            sweep_lib._check_spec_file(str(tmp_path), spec.replace(epochs=3), resume=True)
 
 
 # ------------------------------------------------------------------------------ equality
@@ -365,7 +381,8 @@ def test_sweep_command_writes_results_and_summary(dataset, swept, tmp_path, caps
     path = tmp_path / "data.npz"
     save_dataset(dataset, path)
     spec_file = tmp_path / "spec.json"
-    spec_file.write_text(json.dumps({k: v for k, v in SPEC.items() if k != "seeds"}))
+    no_seeds = {**SPEC, "grid": {k: v for k, v in SPEC["grid"].items() if k != "seed"}}
+    spec_file.write_text(json.dumps(no_seeds))
     args = [str(spec_file), "--seeds", "3", "--data", str(path), "--out",
             str(tmp_path / "out"), "--quiet"]
     assert sweep_cli.main(args) == 0
