@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jgppn.models import GPPN, VIN, PlannerConfig, make_planner
+from jgppn.models import PlannerConfig, make_planner
 
 Variant = tuple[str, object]  # (label, module)
 CORES = len(os.sched_getaffinity(0))
@@ -102,30 +102,25 @@ def bench(model, a: int, o: int, batch: int, size: int, iters: int, repeats: int
             "compile": compile_s}
 
 
+# The alternatives timed beside each default: (label suffix, PlannerConfig changes).
+ALTERNATIVES = (("bf16", {"dtype": "bfloat16"}), ("unroll=2", {"unroll": 2}),
+                ("autodiff backward", {"impl": "autodiff"}),
+                ("lax.conv recurrence", {"impl": "conv"}))
+
+
 def variants(which: str) -> list[Variant]:
-    """The configurations to time: each default, then the alternatives that were tried."""
-    gppn = PlannerConfig(model="gppn", k=20, f=9)
-    vin = PlannerConfig(model="vin", k=20, f=5)
-    news = dict(num_actions=4, num_orientations=1)
+    """The configurations to time: each default, then the alternatives that were tried
+    (:data:`ALTERNATIVES`; "lax.conv recurrence" is ``impl="conv"``, whose stem and policy are
+    the same patch matmuls as the default's)."""
     out: list[Variant] = []
-    if which in ("all", "gppn", "main"):
-        out.append(("GPPN K=20 F=9 (default)", make_planner(gppn)))
-    if which in ("all", "gppn"):
-        out += [
-            ("GPPN bf16", make_planner(dataclasses.replace(gppn, dtype="bfloat16"))),
-            ("GPPN unroll=2", make_planner(dataclasses.replace(gppn, unroll=2))),
-            ("GPPN autodiff backward", GPPN(**news, k=20, f=9, impl="autodiff")),
-            ("GPPN textbook (lax.conv)", GPPN(**news, k=20, f=9, impl="conv")),
-        ]
-    if which in ("all", "vin", "main"):
-        out.append(("VIN K=20 F=5 (default)", make_planner(vin)))
-    if which in ("all", "vin"):
-        out += [
-            ("VIN bf16", make_planner(dataclasses.replace(vin, dtype="bfloat16"))),
-            ("VIN unroll=2", make_planner(dataclasses.replace(vin, unroll=2))),
-            ("VIN autodiff backward", VIN(**news, k=20, f=5, impl="autodiff")),
-            ("VIN textbook (lax.conv)", VIN(**news, k=20, f=5, impl="conv")),
-        ]
+    for name, config in (("gppn", PlannerConfig(model="gppn", k=20, f=9)),
+                         ("vin", PlannerConfig(model="vin", k=20, f=5))):
+        label = name.upper()
+        if which in ("all", name, "main"):
+            out.append((f"{label} K={config.k} F={config.f} (default)", make_planner(config)))
+        if which in ("all", name):
+            out += [(f"{label} {suffix}", make_planner(dataclasses.replace(config, **changes)))
+                    for suffix, changes in ALTERNATIVES]
     return out
 
 

@@ -138,6 +138,37 @@ def test_make_planner_classes_and_k1():
         assert next(iter(inter.values())).shape[0] == 1
 
 
+def test_planners_share_the_planner_fields():
+    """The fields every planner has are declared once (PlannerBase, OptimisedPlannerBase);
+    each reference module keeps its optimised counterpart's defaults, and the modules' old
+    homes still export their public names."""
+    from jgppn.models import ReferenceGPPN, ReferenceHyperVIN, ReferenceVIN
+    from jgppn.models.common import OptimisedPlannerBase, PlannerBase
+    from jgppn.models.gppn import GateWeights, LSTMParams, lstm_update, single_gate_recurrence
+    from jgppn.models.gppn_fused import single_gate_recurrence as fused_recurrence
+    from jgppn.models.vin import channel_max, value_recurrence
+    from jgppn.models.vin_sparse import value_recurrence as sparse_recurrence
+
+    assert single_gate_recurrence is fused_recurrence and value_recurrence is sparse_recurrence
+    assert all(callable(x) for x in (GateWeights, LSTMParams, lstm_update, channel_max))
+    shared = ["num_actions", "num_orientations", "k", "f", "l_h", "dtype"]
+
+    def defaults(cls):
+        return {f.name: f.default for f in dataclasses.fields(cls) if f.init}
+
+    for fast, plain, own in ((GPPN, ReferenceGPPN, {"f": 9, "gate": "single"}),
+                             (VIN, ReferenceVIN, {"f": 5, "l_q": 600}),
+                             (HyperVIN, ReferenceHyperVIN, {"f": 3, "l_q": 32})):
+        assert issubclass(fast, OptimisedPlannerBase) and issubclass(plain, PlannerBase)
+        assert not issubclass(plain, OptimisedPlannerBase)
+        assert list(defaults(fast))[:len(shared)] == shared
+        assert list(defaults(plain))[:len(shared)] == shared
+        for name, value in own.items():
+            assert defaults(fast)[name] == defaults(plain)[name] == value, (fast, name)
+        assert {"unroll": 1, "remat": 0}.items() <= defaults(fast).items()
+    assert GPPN(4, 1, 5).k == 5  # positional: A, O, K
+
+
 def test_bad_input_shapes():
     planner = make_planner(PlannerConfig(model="vin", k=2, f=3, l_h=4, l_q=3))
     mazes, goals = inputs("news")

@@ -2,6 +2,12 @@
 
 Every planner maps ``apply({'params': p}, mazes [B,S,S], goal_maps [B,O,S,S])`` to float32
 logits ``[B,A,O,S,S]`` (axis 1 action, axis 2 orientation), for any maze size S.
+
+Modules: :mod:`~jgppn.models.gppn`, :mod:`~jgppn.models.vin` and :mod:`~jgppn.models.hypervin`
+are the models (their equations first); :mod:`~jgppn.models.gppn_fused` and
+:mod:`~jgppn.models.vin_sparse` the fast forms of GPPN's and VIN's recurrences;
+:mod:`~jgppn.models.reference` the same planners written plainly; :mod:`~jgppn.models.common`
+the shared pieces (convolutions, initialisers, the fields every planner declares).
 """
 
 from __future__ import annotations

@@ -56,7 +56,8 @@ def conv2d(x: Array, kernel: Array) -> Array:
 
 
 def conv2d_lax(x: Array, kernel: Array) -> Array:
-    """:func:`conv2d` by ``lax.conv_general_dilated`` (the reference the tests compare with)."""
+    """:func:`conv2d` by ``lax.conv_general_dilated``: the recurrent convolutions of the
+    planners' ``impl="conv"`` form, and the reference the tests compare :func:`conv2d` with."""
     return jax.lax.conv_general_dilated(
         x, kernel, window_strides=(1, 1), padding="SAME",
         dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=jnp.float32)
@@ -218,6 +219,34 @@ class Conv(nn.Module):
         if self.use_bias:
             y = y + self.bias
         return y
+
+
+class PlannerBase(nn.Module):
+    """The fields every planner module declares (the optimised and the reference ones).
+
+    ``num_actions`` A and ``num_orientations`` O (the mechanism's), ``k`` K iterations, ``f``
+    the odd size F of the recurrent kernel, ``l_h`` hidden channels and ``dtype`` the compute
+    dtype (parameters stay float32); see :class:`~jgppn.models.config.PlannerConfig`. Each
+    planner redeclares ``f`` where its default differs (a redeclared field keeps its place in
+    the field order) and adds its own fields after these, so positional construction is
+    ``Model(A, O, K, F, l_h, dtype, ...)``.
+    """
+
+    num_actions: int
+    num_orientations: int
+    k: int = 20
+    f: int = 9
+    l_h: int = 150
+    dtype: jnp.dtype = jnp.float32
+
+
+class OptimisedPlannerBase(PlannerBase):
+    """:class:`PlannerBase` plus the speed and memory settings of the optimised planners (same
+    outputs for every value): ``unroll``, the K-step ``lax.scan``'s unroll factor, and
+    ``remat``, the recurrence's checkpointing (see :mod:`jgppn.models.remat`)."""
+
+    unroll: int = 1
+    remat: int = 0
 
 
 def planner_inputs(mazes: Array, goal_maps: Array, num_orientations: int, dtype) -> Array:

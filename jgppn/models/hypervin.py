@@ -23,7 +23,14 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jgppn.models.common import Conv, conv2d_pair, extract_patches, planner_inputs, to_logits
+from jgppn.models.common import (
+    Conv,
+    OptimisedPlannerBase,
+    conv2d_pair,
+    extract_patches,
+    planner_inputs,
+    to_logits,
+)
 from jgppn.models.remat import checkpointed_steps, segment_length
 from jgppn.models.vin import channel_max
 
@@ -38,7 +45,7 @@ def patch_matmul(patches, kernels):
     return prod.sum(axis=-2)
 
 
-class HyperVIN(nn.Module):
+class HyperVIN(OptimisedPlannerBase):
     """Hyper-VIN planner; same call signature and outputs as :class:`~jgppn.models.vin.VIN`.
 
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
@@ -47,15 +54,8 @@ class HyperVIN(nn.Module):
     ``return_intermediates`` (no gradients taken) ignores it.
     """
 
-    num_actions: int
-    num_orientations: int
-    k: int = 20
     f: int = 3
-    l_h: int = 150
     l_q: int = 32
-    dtype: jnp.dtype = jnp.float32
-    unroll: int = 1
-    remat: int = 0
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):

@@ -10,10 +10,12 @@ train fast (``PlannerConfig(impl="reference")`` selects them through ``make_plan
 Each module declares the same parameters as its optimised counterpart (same names, shapes,
 PyTorch-default initialisers, declared through the same :class:`~jgppn.models.common.Conv` and
 :class:`~jgppn.models.gppn.LSTMParams` holders), so ``init`` gives the same pytree for the same
-key and either module applies the other's parameters. Call signature and outputs are those of
-the optimised modules: ``apply({'params': p}, mazes [B,S,S], goal_maps [B,O,S,S])`` -> float32
-logits ``[B,A,O,S,S]``, and with ``return_intermediates=True`` also ``{"h": [K,B,S,S,l_h]}``
-(GPPN) or ``{"v": [K,B,O,S,S]}`` (VIN, Hyper-VIN).
+key and either module applies the other's parameters. The shared fields (A, O, K, F, l_h,
+dtype) are :class:`~jgppn.models.common.PlannerBase`'s, as in the optimised modules. Call
+signature and outputs are those of the optimised modules: ``apply({'params': p}, mazes
+[B,S,S], goal_maps [B,O,S,S])`` -> float32 logits ``[B,A,O,S,S]``, and with
+``return_intermediates=True`` also ``{"h": [K,B,S,S,l_h]}`` (GPPN) or ``{"v": [K,B,O,S,S]}``
+(VIN, Hyper-VIN).
 
 Symbols (the paper's): X = concat(maze, goal map) [B,S,S,O+1]; R̄ the reward map [B,S,S,O];
 Q̄, V̄ the action-value and value maps; h, c the LSTM hidden and cell maps [B,S,S,l_h]; K the
@@ -29,7 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jgppn.models.common import Conv, planner_inputs, to_logits, torch_init
+from jgppn.models.common import Conv, PlannerBase, planner_inputs, to_logits, torch_init
 from jgppn.models.gppn import LSTMParams
 
 Array = jax.Array
@@ -96,7 +98,7 @@ def _reward_map(mazes, goal_maps, o: int, l_h: int, dt) -> tuple[Array, Array]:
     return x_in, conv(stem, k_r, dtype=dt)
 
 
-class ReferenceGPPN(nn.Module):
+class ReferenceGPPN(PlannerBase):
     """GPPN (paper eq. 3), plainly: the parameters of :class:`jgppn.models.gppn.GPPN`.
 
     Stem: hid = Conv3×3(X) + b, h¹ = Conv3×3(hid) + b (``h0``), c¹ = Conv3×3(hid) + b
@@ -115,13 +117,7 @@ class ReferenceGPPN(nn.Module):
     (accumulation, gates and c stay float32).
     """
 
-    num_actions: int
-    num_orientations: int
-    k: int = 20
-    f: int = 9
-    l_h: int = 150
     gate: str = "single"
-    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -166,7 +162,7 @@ class ReferenceGPPN(nn.Module):
         return logits, {"h": jnp.concatenate([hs[0][None], *hs[1:]], axis=0)}
 
 
-class ReferenceVIN(nn.Module):
+class ReferenceVIN(PlannerBase):
     """VIN (paper eq. 1), plainly, as the authors' code: the parameters of
     :class:`jgppn.models.vin.VIN`.
 
@@ -180,13 +176,8 @@ class ReferenceVIN(nn.Module):
     both [F,F,O,l_q·O]). Logits = Conv1×1(Q̄) (no bias): K value maps, K+1 q-convolutions.
     """
 
-    num_actions: int
-    num_orientations: int
-    k: int = 20
     f: int = 5
-    l_h: int = 150
     l_q: int = 600
-    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -238,7 +229,7 @@ def local_conv(x: Array, kernels: Array, dtype=jnp.float32) -> Array:
     return out
 
 
-class ReferenceHyperVIN(nn.Module):
+class ReferenceHyperVIN(PlannerBase):
     """Hyper-VIN (paper appendix), plainly: the parameters of
     :class:`jgppn.models.hypervin.HyperVIN`.
 
@@ -252,13 +243,8 @@ class ReferenceHyperVIN(nn.Module):
     W_V ⊛ V̄^(K)) (no bias).
     """
 
-    num_actions: int
-    num_orientations: int
-    k: int = 20
     f: int = 3
-    l_h: int = 150
     l_q: int = 32
-    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):

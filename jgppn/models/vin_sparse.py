@@ -1,0 +1,139 @@
+"""VIN's value recurrence as patch matmuls with a sparse backward pass (``impl`` "custom"
+and "autodiff").
+
+The maths is :class:`~jgppn.models.vin.VIN`'s (the paper's eq. 1): with P(·) the F×F patches
+of a map (:func:`~jgppn.models.common.extract_patches` order), the flat kernels
+W^R = ``wq`` and W^V = ``w`` [F·F·O, l_q·O] and ``max`` over each orientation's l_q channels,
+
+    q_R = P(R̄)·W^R (fixed),   v¹ = max(q_R),   v^(k+1) = max(q_R + P(v^k)·W^V),
+    q = q_R + P(v^K)·W^V,
+
+on rows N = B·S·S. What this module changes is only how it is computed: each q-conv is a
+patch matmul, the argmax is a second float max (:func:`_max_argmax`), and
+:func:`value_recurrence` has a hand-written backward pass (a custom VJP) that uses that each
+max passes its gradient to one channel. The measurements behind these choices are in
+experiments/PERFORMANCE.md; the model itself and its readable ``impl="conv"`` form are in
+:mod:`jgppn.models.vin`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jgppn.models.common import dense, extract_patches, fold_patches
+from jgppn.models.remat import checkpointed_steps
+
+
+def _max_argmax(q, o):
+    """[N, O·l_q] -> (max [N,O], first argmax [N,O] int32) per orientation."""
+    q = q.reshape(q.shape[0], o, -1)
+    l_q = q.shape[-1]
+    v = q.max(axis=-1)
+    # argmax as a second float max (l_q − j where q hits the max): XLA's variadic argmax
+    # reduce is much slower on CPU than two plain max reductions (experiments/PERFORMANCE.md).
+    rank = jnp.where(q == v[..., None], jnp.arange(l_q, 0, -1, dtype=jnp.float32), 0.0)
+    return v, (l_q - rank.max(axis=-1)).astype(jnp.int32)
+
+
+def flat_patches(v, grid, f, dt):
+    """[N,C] maps (N = B·S·S rows of ``grid`` = (B, S, S)) -> [N, F·F·C] patches in ``dt``
+    (:func:`~jgppn.models.common.extract_patches` order)."""
+    p = extract_patches(v.reshape(*grid, -1).astype(dt), f)
+    return p.reshape(v.shape[0], -1)
+
+
+def _value_fwd(pr, wq, w, k, grid, f, o, unroll):
+    """The K value maps and the final q, from patches of r [N,F·F·O] and flat kernels
+    ``wq, w [F·F·O, l_q·O]``: -> (q_final [N,l_q·O] f32, residuals, v¹..v^K [K,N,O])."""
+    dt = w.dtype
+    q_r = dense(pr, wq)
+
+    def body(v, _):
+        v_next, idx = _max_argmax(q_r + dense(flat_patches(v, grid, f, dt), w), o)
+        return v_next, (v, idx)
+
+    v1, idx1 = _max_argmax(q_r, o)
+    v, (vs, idxs) = jax.lax.scan(body, v1, None, length=k - 1, unroll=unroll)
+    q = q_r + dense(flat_patches(v, grid, f, dt), w)
+    return q, (pr, wq, w, idx1, vs, idxs, v), jnp.concatenate([vs, v[None]], axis=0)
+
+
+def value_autodiff(pr, wq, w, k, grid, f, o, unroll, segment):
+    """:func:`_value_fwd`'s q_final (the same maths, for JAX to differentiate), its K−1
+    updates checkpointed every ``segment`` steps (0: not at all, see
+    :func:`~jgppn.models.remat.checkpointed_steps`)."""
+    q_r = dense(pr, wq)
+
+    def run(v, n):
+        def body(v, _):
+            return _max_argmax(q_r + dense(flat_patches(v, grid, f, w.dtype), w), o)[0], None
+
+        return jax.lax.scan(body, v, None, length=n, unroll=unroll)[0]
+
+    v = checkpointed_steps(run, _max_argmax(q_r, o)[0], k - 1, segment)
+    return q_r + dense(flat_patches(v, grid, f, w.dtype), w)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
+def value_recurrence(pr, wq, w, k: int, grid: tuple, f: int, o: int, unroll: int):
+    """Final q [N, l_q·O] of the VIN recurrence (see :func:`_value_fwd`).
+
+    The backward pass uses that each max passes its gradient to one channel (the first
+    maximal one, as PyTorch's max does): per iteration it gathers kernel rows and
+    scatter-adds into the kernel gradients instead of materialising dense [N, l_q·O] maps.
+    """
+    return _value_fwd(pr, wq, w, k, grid, f, o, unroll)[0]
+
+
+def _value_vjp_fwd(pr, wq, w, k, grid, f, o, unroll):
+    q, saved, _ = _value_fwd(pr, wq, w, k, grid, f, o, unroll)
+    return q, saved
+
+
+def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
+    pr, wq, w, idx1, vs, idxs, v_last = saved
+    dt, l_q = w.dtype, w.shape[1] // o
+    wq_t, w_t = wq.T.astype(jnp.float32), w.T.astype(jnp.float32)
+    pr32 = pr.astype(jnp.float32)
+    offsets = jnp.arange(o, dtype=jnp.int32) * l_q
+
+    def sparse_step(dv, idx, p_in, acc):
+        """Adjoint of one max with cotangent dv [N,O] at channels idx [N,O]."""
+        dwq_t, dw_t, dpr = acc
+        cols = (idx + offsets).reshape(-1)
+        dvf = dv.reshape(-1, 1)
+        dwq_t = dwq_t.at[cols].add(dvf * jnp.repeat(pr32, o, axis=0))
+        dpr = dpr + jnp.einsum("no,nop->np", dv, wq_t[cols].reshape(*idx.shape, -1))
+        dv_in = None
+        if p_in is not None:
+            dw_t = dw_t.at[cols].add(dvf * jnp.repeat(p_in, o, axis=0))
+            dp = jnp.einsum("no,nop->np", dv, w_t[cols].reshape(*idx.shape, -1))
+            dv_in = fold_patches(dp.reshape(*grid, -1), f).reshape(dv.shape[0], o)
+        return dv_in, (dwq_t, dw_t, dpr)
+
+    # The final q: a dense cotangent.
+    p_last = flat_patches(v_last, grid, f, jnp.float32)
+    acc = (dense(dq.T, pr32).astype(jnp.float32), dense(dq.T, p_last), dense(dq, wq_t))
+    dv = fold_patches(dense(dq, w_t).reshape(*grid, -1), f).reshape(-1, o)
+
+    def body(carry, xs):
+        dv, acc = carry
+        v_in, idx = xs
+        return sparse_step(dv, idx, flat_patches(v_in, grid, f, jnp.float32), acc), None
+
+    (dv, acc), _ = jax.lax.scan(body, (dv, acc), (vs, idxs), reverse=True, unroll=unroll)
+    _, (dwq_t, dw_t, dpr) = sparse_step(dv, idx1, None, acc)
+    return dpr.astype(dt), dwq_t.T.astype(dt), dw_t.T.astype(dt)
+
+
+value_recurrence.defvjp(_value_vjp_fwd, _value_vjp_bwd)
+
+
+def value_maps(pr, wq, w, k: int, grid: tuple, f: int, o: int, unroll: int):
+    """Forward only, keeping the value maps: -> (q_final [N,l_q·O] float32,
+    v¹..v^K [K,N,O]); arguments as :func:`value_recurrence`'s."""
+    q, _, vs = _value_fwd(pr, wq, w, k, grid, f, o, unroll)
+    return q, vs
