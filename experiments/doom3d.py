@@ -5,7 +5,7 @@
 
 For each transition kernel it builds (or finishes: cached and resumable) the 3D dataset with
 ``jgppn.doom``'s builder, trains the joint model (image encoder + design head + planner,
-``jgppn.doom.model``) with ``jgppn.doom.training.fit_doom`` for VIN and GPPN, and writes
+``jgppn.doom.model``) with ``jgppn.doom.fit.fit_doom`` for VIN and GPPN, and writes
 ``{out}/{preset}.md`` (ours with the paper's numbers in parentheses) and ``{out}/{preset}.json``
 (raw rows). Each cell is a run directory ``{out}/{preset}/{model}_{mechanism}`` with
 history.jsonl, checkpoints and summary.json: a finished cell is skipped, a killed one resumes.
@@ -140,7 +140,8 @@ def train_config(preset: Preset, model: str, mechanism: str):
 def run_cell(preset: Preset, model: str, mechanism: str, data: str, run_dir: str, seed: int,
              progress: bool) -> dict:
     """The summary of one (model, mechanism) cell: read if finished, else trained/resumed."""
-    from jgppn.doom.training import RunError, config_to_dict, fit_doom, normalised_config_dict
+    from jgppn.doom.fit import fit_doom
+    from jgppn.doom.training import RunError, config_to_dict, normalised_config_dict
     from jgppn.fileio import read_json
     from jgppn.training import HParams
 

@@ -38,15 +38,23 @@ def latest_step(mgr: ocp.CheckpointManager) -> int | None:
     return mgr.latest_step()
 
 
-def restore(mgr: ocp.CheckpointManager, template, step: int | None = None):
+def restore(mgr: ocp.CheckpointManager, template, step: int | None = None,
+            keep_sharding: bool = False):
     """Restore into the structure of ``template`` (a state or its ``jax.eval_shape``).
 
     Restoring into an abstract target keeps optax's NamedTuple states as they are.
+    ``keep_sharding``: every array is restored with the sharding of ``template``'s (global
+    arrays over a mesh of devices, as a sweep's stacked state).
     """
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise CheckpointError(f"{mgr.directory}: no checkpoint to restore")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+
+    def abstract_leaf(x):
+        sharding = x.sharding if keep_sharding else None
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
+
+    abstract = jax.tree.map(abstract_leaf, template)
     try:
         return mgr.restore(step, args=ocp.args.StandardRestore(abstract))
     except Exception as err:  # orbax raises many types for damaged or mismatched files

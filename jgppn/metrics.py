@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jgppn.mechanisms import Mechanism, get_mechanism
-from jgppn.planning import _check_shapes, _optimal_distances, unreachable_distance
+from jgppn.planning import check_shapes, optimal_distances_unchecked, unreachable_distance
 
 
 class PolicyMetrics(NamedTuple):
@@ -89,7 +89,9 @@ def _policy_distances_one(mechanism, maze, goal_map, actions):
 
 
 @partial(jax.jit, static_argnames="mechanism")
-def _policy_distances(mechanism, mazes, goal_maps, actions):
+def policy_distances_unchecked(mechanism: Mechanism, mazes, goal_maps, actions):
+    """:func:`policy_distances` without its input checks (a :class:`Mechanism`, jit-compiled;
+    callable inside other jitted code): int32 [N, O, S, S]."""
     return jax.vmap(lambda m, g, a: _policy_distances_one(mechanism, m, g, a))(
         mazes, goal_maps, actions)
 
@@ -109,9 +111,9 @@ def policy_distances(mechanism: str | Mechanism, mazes, goal_maps, actions) -> j
     (loops, blocked moves) and at walls' own paths into nowhere. int32 [N, O, S, S]."""
     mech = get_mechanism(mechanism)
     mazes, goal_maps, actions = (jnp.asarray(a) for a in (mazes, goal_maps, actions))
-    _check_shapes(mech, mazes, goal_maps)
+    check_shapes(mech, mazes, goal_maps)
     _check_actions(mech, goal_maps, actions)
-    return _policy_distances(mech, mazes, goal_maps, actions)
+    return policy_distances_unchecked(mech, mazes, goal_maps, actions)
 
 
 def metrics_from_distances(mazes, optimal, achieved, reachable_only: bool = False):
@@ -146,7 +148,7 @@ def spl_from_distances(mazes, optimal, achieved):
 
 @partial(jax.jit, static_argnames=("mechanism", "reachable_only"))
 def _policy_metrics(mechanism, mazes, goal_maps, actions, distances, reachable_only):
-    achieved = _policy_distances(mechanism, mazes, goal_maps, actions)
+    achieved = policy_distances_unchecked(mechanism, mazes, goal_maps, actions)
     return metrics_from_distances(mazes, distances, achieved, reachable_only)
 
 
@@ -161,10 +163,10 @@ def policy_metrics(mechanism: str | Mechanism, mazes, goal_maps, actions, *,
     """
     mech = get_mechanism(mechanism)
     mazes, goal_maps, actions = (jnp.asarray(a) for a in (mazes, goal_maps, actions))
-    _check_shapes(mech, mazes, goal_maps)
+    check_shapes(mech, mazes, goal_maps)
     _check_actions(mech, goal_maps, actions)
     if distances is None:
-        distances = _optimal_distances(mech, mazes, goal_maps)
+        distances = optimal_distances_unchecked(mech, mazes, goal_maps)
     return _policy_metrics(mech, mazes, goal_maps, actions, distances, reachable_only)
 
 

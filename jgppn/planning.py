@@ -21,7 +21,7 @@ from jgppn.mechanisms import Mechanism, get_mechanism
 
 # Relaxation sweeps between two convergence checks of the while loop.
 _SWEEPS_PER_CHECK = 4
-# Mazes solved together by one while loop (see _optimal_distances).
+# Mazes solved together by one while loop (see optimal_distances_unchecked).
 _CHUNK = 64
 
 
@@ -123,8 +123,9 @@ def _distances_to_convergence(mechanism, mazes, goal_maps):
 
 
 @partial(jax.jit, static_argnames="mechanism")
-def _optimal_distances(mechanism, mazes, goal_maps):
-    """Distances for a batch, in chunks of similar mazes.
+def optimal_distances_unchecked(mechanism: Mechanism, mazes, goal_maps):
+    """:func:`optimal_distances` without its input checks (a :class:`Mechanism`, jit-compiled;
+    callable inside other jitted code): int32 [N, O, S, S], in chunks of similar mazes.
 
     A while loop over a batch runs as long as its slowest maze needs (its longest path), so
     mazes are sorted by free-cell count (a good proxy for path length: sparse mazes have long
@@ -142,7 +143,8 @@ def _optimal_distances(mechanism, mazes, goal_maps):
     return jnp.zeros(goal_maps.shape, jnp.int32).at[order[:num]].set(solved[:num])
 
 
-def _check_shapes(mechanism: Mechanism, mazes, goal_maps):
+def check_shapes(mechanism: Mechanism, mazes, goal_maps) -> None:
+    """A ValueError unless mazes are [N, S, S] and goal maps [N, O, S, S] for ``mechanism``."""
     if mazes.ndim != 3 or mazes.shape[-1] != mazes.shape[-2]:
         raise ValueError(f"mazes must have shape [N, S, S], got {tuple(mazes.shape)}")
     expected = (mazes.shape[0], mechanism.num_orientations, *mazes.shape[1:])
@@ -159,8 +161,8 @@ def optimal_distances(mechanism: str | Mechanism, mazes, goal_maps) -> jax.Array
     """
     mech = get_mechanism(mechanism)
     mazes, goal_maps = jnp.asarray(mazes), jnp.asarray(goal_maps)
-    _check_shapes(mech, mazes, goal_maps)
-    return _optimal_distances(mech, mazes, goal_maps)
+    check_shapes(mech, mazes, goal_maps)
+    return optimal_distances_unchecked(mech, mazes, goal_maps)
 
 
 @partial(jax.jit, static_argnames="mechanism")
@@ -209,10 +211,10 @@ def optimal_actions(key: jax.Array, mechanism: str | Mechanism, mazes, goal_maps
     """Training labels as action indices, int32 [N, O, S, S]: uniform among the optimal set."""
     mech = get_mechanism(mechanism)
     mazes, goal_maps = jnp.asarray(mazes), jnp.asarray(goal_maps)
-    _check_shapes(mech, mazes, goal_maps)
+    check_shapes(mech, mazes, goal_maps)
     # Two compiled programs rather than one nesting the other: each is compiled once and
     # shared with optimal_distances / optimal_action_mask callers.
-    distances = _optimal_distances(mech, mazes, goal_maps)
+    distances = optimal_distances_unchecked(mech, mazes, goal_maps)
     return _actions_from_distances(key, mech, mazes, goal_maps, distances)
 
 
@@ -253,5 +255,5 @@ def value_iteration_actions(mechanism: str | Mechanism, mazes, goal_maps,
             num_iterations < 1):
         raise ValueError(f"value iteration needs K >= 1 iterations, got {num_iterations!r}")
     mazes, goal_maps = jnp.asarray(mazes), jnp.asarray(goal_maps)
-    _check_shapes(mech, mazes, goal_maps)
+    check_shapes(mech, mazes, goal_maps)
     return _value_iteration_actions(mech, mazes, goal_maps, num_iterations)

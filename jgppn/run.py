@@ -14,18 +14,17 @@ epoch, and resume a killed run to the same result. A run directory holds:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jgppn import checkpoint
+from jgppn import checkpoint, configio
 from jgppn.data import Dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
-from jgppn.models import PlannerConfig
 from jgppn.progress import BatchProgress
 from jgppn.training import (
     THRESHOLDS,
@@ -50,24 +49,22 @@ class RunError(ValueError):
 
 
 def config_to_dict(config: TrainConfig) -> dict:
-    return dataclasses.asdict(config)
+    """``config`` as JSON types, with its format version (:func:`jgppn.configio.to_record`):
+    ``{"format": 1, "planner": {...}, "epochs": ..., ...}``."""
+    return configio.to_record(config)
 
 
 def config_from_dict(raw: dict) -> TrainConfig:
-    """The inverse of :func:`config_to_dict`, with a clear error for unknown fields."""
-    raw = dict(raw)
-    planner_fields = {f.name for f in dataclasses.fields(PlannerConfig)}
-    planner = raw.pop("planner", {})
-    unknown = set(planner) - planner_fields
-    unknown |= set(raw) - {f.name for f in dataclasses.fields(TrainConfig)}
-    if unknown:
-        raise RunError(f"unknown configuration fields {sorted(unknown)}")
-    return TrainConfig(planner=PlannerConfig(**planner), **raw)
+    """The inverse of :func:`config_to_dict`, also of the dicts stored before the format
+    entry or a field existed (missing fields take their defaults); unknown fields are a
+    :class:`RunError` naming them."""
+    return configio.from_record(TrainConfig, raw, error=RunError)
 
 
 def _float_row(metrics) -> dict:
-    return {name: (bool(v) if name == "diverged" else float(v))
-            for name, v in metrics._asdict().items()}
+    """An epoch's metrics (a NamedTuple or a dict of scalars) as JSON numbers."""
+    items = metrics._asdict() if hasattr(metrics, "_asdict") else metrics
+    return {name: (bool(v) if name == "diverged" else float(v)) for name, v in items.items()}
 
 
 def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: bool,
@@ -96,20 +93,106 @@ def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: b
                            f"now {record[name]!r}: resume needs the same settings")
 
 
-def restore_or_reset(mgr, state, history_path: str, resume: bool):
+def restore_or_reset(mgr, state, history_path: str, resume: bool, *, epoch_of=None,
+                     keep_sharding: bool = False, write: bool = True):
     """``(state, rows)``: the last checkpoint of ``mgr`` and the history rows up to it when
-    resuming (later rows are dropped from the file), else ``state`` and a removed history."""
+    resuming (later rows are dropped from the file), else ``state`` and a removed history.
+
+    ``epoch_of(state)`` is the epochs done of a restored state (default ``int(state.epoch)``;
+    a sweep's stacked state has one per run); ``keep_sharding`` restores every array with the
+    sharding of ``state``'s (a sweep's global arrays); ``write`` False reads the history but
+    leaves the file to another process (all but the main one of a multi-process sweep).
+    """
     if resume and checkpoint.latest_step(mgr) is not None:
-        state = checkpoint.restore(mgr, state)
-        done = int(state.epoch)
+        state = checkpoint.restore(mgr, state, keep_sharding=keep_sharding)
+        done = int(state.epoch) if epoch_of is None else epoch_of(state)
         rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done] if os.path.exists(
             history_path) else []
-        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
-            handle.writelines(json.dumps(r) + "\n" for r in rows)
+        if write:
+            with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
+                handle.writelines(json.dumps(r) + "\n" for r in rows)
         return state, rows
-    if os.path.exists(history_path):
+    if write and os.path.exists(history_path):
         os.remove(history_path)
     return state, []
+
+
+def run_epochs(run_dir: str, state, compile_epoch, *, epochs: int, num_batches: int,
+               batch_size: int, desc: str, resume: bool, progress: bool, on_epoch=None,
+               stop=None, postfix=(("loss", "train_loss"), ("val_opt", "val_opt")),
+               fresh_after_restore: bool = False):
+    """The epoch loop on disk shared by every run: resume, progress, history, checkpoints.
+
+    ``state`` is a fresh :class:`jgppn.engine.TrainState` (the template a checkpoint is
+    restored into when ``resume``). ``compile_epoch(state, on_batches)`` returns ``(epoch_fn,
+    compile_seconds)``, ``epoch_fn(state) -> (state, metrics)`` (a NamedTuple or dict of
+    scalars, with ``diverged``); ``on_batches`` is the in-epoch bar's sink (None without
+    ``progress``). After each epoch a row (the metrics, ``wall_seconds``,
+    ``train_mazes_per_second``) is appended to ``history.jsonl`` and the state checkpointed
+    (orbax, the last two epochs), then ``on_epoch(epoch, row)`` is called. ``stop()``, asked
+    before each epoch after the first, ends the loop early when true (a time budget).
+    ``postfix``: (label, row key) pairs the epoch bar shows. ``fresh_after_restore`` copies a
+    restored state through the host (restored arrays are committed to a device, and jit
+    would compile anew for the difference).
+
+    Returns ``(state, rows, compile_seconds)``: rows of every epoch done, earlier ones included.
+    """
+    history_path = os.path.join(run_dir, "history.jsonl")
+    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    state, rows = restore_or_reset(mgr, state, history_path, resume)
+    if fresh_after_restore:
+        state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
+    batches = _BATCHES if progress else None
+    epoch_fn, compile_seconds = compile_epoch(state, batches)
+    mazes = num_batches * batch_size
+    from jgppn.progress import bar as progress_bar
+
+    bar = progress_bar(epochs, initial=int(state.epoch), unit="epoch", desc=desc,
+                       disable=not progress)
+    first = True
+    while int(state.epoch) < epochs and not bool(state.diverged):
+        if stop is not None and not first and stop():
+            break
+        first = False
+        if batches is not None:
+            batches.start(num_batches, mazes, f"epoch {int(state.epoch) + 1}")
+        tic = time.perf_counter()
+        try:
+            state, metrics = epoch_fn(state)
+            jax.block_until_ready(state)
+        finally:
+            if batches is not None:
+                batches.close()
+        wall = time.perf_counter() - tic
+        row = {"epoch": int(state.epoch), **_float_row(metrics), "wall_seconds": wall,
+               "train_mazes_per_second": mazes / wall}
+        append_jsonl(history_path, row)
+        checkpoint.save(mgr, int(state.epoch), state)
+        rows.append(row)
+        bar.set_postfix(**{label: f"{row[key]:.3f}" for label, key in postfix})
+        bar.update(1)
+        if on_epoch is not None:
+            on_epoch(int(state.epoch), row)
+    bar.close()
+    mgr.close()
+    return state, rows, compile_seconds
+
+
+def progress_summary(state, rows: list[dict], mazes_per_epoch: int) -> dict:
+    """The summary entries every run shares: epochs done, divergence, best epoch, the
+    epochs to 50/75/90/95 % validation %Opt (-1: not reached) and training mazes/s."""
+    val_curve = np.array([r["val_opt"] for r in rows], np.float32)
+    reach = (np.asarray(epochs_to_reach(val_curve)) if rows
+             else -np.ones(len(THRESHOLDS), int))
+    walls = [r["wall_seconds"] for r in rows]
+    return {
+        "epochs_done": int(state.epoch), "diverged": bool(state.diverged),
+        "best_epoch": int(state.best_epoch),
+        "epochs_to_reach": {f"{int(t * 100)}": int(e)
+                            for t, e in zip(THRESHOLDS, reach, strict=True)},
+        "train_mazes_per_second": (mazes_per_epoch * len(walls) / sum(walls)
+                                   if walls else None),
+    }
 
 
 def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.PathLike,
@@ -132,67 +215,34 @@ def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.Path
               "hparams": {k: float(v) for k, v in hparams._asdict().items()},
               "seed": int(seed), "data": data_path, "mechanism": dataset.mechanism,
               "size": dataset.size}
-    history_path = os.path.join(run_dir, "history.jsonl")
     open_run_dir(run_dir, record, ("config", "hparams", "seed", "mechanism", "size"), resume,
                  normalise={"config": lambda raw: config_to_dict(config_from_dict(raw))})
 
     data = prepare_data(dataset)
     state = jit_init_state(config, jax.random.key(seed), hp, data.train)
-    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
-    state, rows = restore_or_reset(mgr, state, history_path, resume)
 
-    start = time.perf_counter()
-    batches = _BATCHES if progress else None
-    compiled = jit_run_epoch.lower(config, state, hp, data, on_batches=batches).compile()
-    compile_seconds = time.perf_counter() - start
+    def compile_epoch(state, on_batches):
+        start = time.perf_counter()
+        compiled = jit_run_epoch.lower(config, state, hp, data, on_batches=on_batches).compile()
+        return (lambda s: compiled(s, hp, data)), time.perf_counter() - start
+
     num_batches = len(dataset.train) // config.batch_size
-    from jgppn.progress import bar as progress_bar
-
-    bar = progress_bar(config.epochs, initial=int(state.epoch), unit="epoch",
-               desc=f"{config.planner.model} {dataset.mechanism}", disable=not progress)
-    first = True
-    while int(state.epoch) < config.epochs and not bool(state.diverged):
-        if stop is not None and not first and stop():
-            break
-        first = False
-        if batches is not None:
-            batches.start(num_batches, num_batches * config.batch_size,
-                          f"epoch {int(state.epoch) + 1}")
-        tic = time.perf_counter()
-        try:
-            state, metrics = compiled(state, hp, data)
-            jax.block_until_ready(state)
-        finally:
-            if batches is not None:
-                batches.close()
-        wall = time.perf_counter() - tic
-        row = {"epoch": int(state.epoch), **_float_row(metrics), "wall_seconds": wall,
-               "train_mazes_per_second": num_batches * config.batch_size / wall}
-        append_jsonl(history_path, row)
-        checkpoint.save(mgr, int(state.epoch), state)
-        rows.append(row)
-        bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_opt=f"{row['val_opt']:.3f}")
-        bar.update(1)
-        if on_epoch is not None:
-            on_epoch(int(state.epoch), row)
-    bar.close()
-    mgr.close()
+    state, rows, compile_seconds = run_epochs(
+        run_dir, state, compile_epoch, epochs=config.epochs, num_batches=num_batches,
+        batch_size=config.batch_size, desc=f"{config.planner.model} {dataset.mechanism}",
+        resume=resume, progress=progress, on_epoch=on_epoch, stop=stop)
 
     final = {k: float(v) for k, v in jit_selected_model_metrics(config, state, data).items()}
-    val_curve = np.array([r["val_opt"] for r in rows], np.float32)
-    reach = np.asarray(epochs_to_reach(val_curve)) if len(rows) else -np.ones(4, int)
-    walls = [r["wall_seconds"] for r in rows]
+    learning = progress_summary(state, rows, num_batches * config.batch_size)
     summary = {
         "model": config.planner.model, "mechanism": dataset.mechanism, "size": dataset.size,
         "k": config.planner.k, "f": config.planner.f, "seed": int(seed),
         "learning_rate": record["hparams"]["learning_rate"],
-        "epochs_done": int(state.epoch), "diverged": bool(state.diverged),
-        "best_epoch": int(state.best_epoch), **final,
-        "epochs_to_reach": {f"{int(t * 100)}": int(e) for t, e in
-                            zip(THRESHOLDS, reach, strict=True)},
+        "epochs_done": learning["epochs_done"], "diverged": learning["diverged"],
+        "best_epoch": learning["best_epoch"], **final,
+        "epochs_to_reach": learning["epochs_to_reach"],
         "num_params": num_params(config, data.train),
-        "train_mazes_per_second": (num_batches * config.batch_size * len(walls) / sum(walls)
-                                   if walls else None),
+        "train_mazes_per_second": learning["train_mazes_per_second"],
         "compile_seconds": compile_seconds,
         "train_size": len(dataset.train), "valid_size": len(dataset.valid),
         "test_size": len(dataset.test),

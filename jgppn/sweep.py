@@ -77,8 +77,9 @@ from jax.sharding import PartitionSpec as P
 
 from jgppn import checkpoint
 from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
-from jgppn.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
+from jgppn.fileio import append_jsonl, atomic_open, read_json, write_json
 from jgppn.progress import BatchProgress
+from jgppn.run import restore_or_reset
 from jgppn.sweep_spec import Group, SweepSpec, SweepSpecError, run_hparams
 from jgppn.training import (
     THRESHOLDS,
@@ -283,22 +284,23 @@ def dataset_path(spec: SweepSpec, mechanism: str, size: int) -> str:
 
     The cache name is the one ``jgppn.cli`` uses, so single runs and sweeps share files.
     """
-    if spec.data is not None:
-        return os.path.abspath(spec.data.format(mechanism=mechanism, size=size))
-    name = (f"{mechanism}_{size}x{size}_{spec.train_size}_{spec.valid_size}_"
-            f"{spec.test_size}_seed{spec.data_seed}.npz")
-    return os.path.abspath(os.path.join(spec.data_dir, name))
+    if spec.data.path is not None:
+        return os.path.abspath(spec.data.path.format(mechanism=mechanism, size=size))
+    name = (f"{mechanism}_{size}x{size}_{spec.data.train_size}_{spec.data.valid_size}_"
+            f"{spec.data.test_size}_seed{spec.data.seed}.npz")
+    return os.path.abspath(os.path.join(spec.data.dir, name))
 
 
 def load_or_build_dataset(spec: SweepSpec, mechanism: str, size: int,
                           progress: bool = True) -> Dataset:
-    """``spec``'s dataset: read from ``spec.data``, or from the cache, or built (and cached
+    """``spec``'s dataset: read from ``spec.data.path``, or from the cache, or built (and cached
     by process 0; every process builds the same one from the same seed)."""
     path = dataset_path(spec, mechanism, size)
-    if spec.data is not None or os.path.exists(path):
+    if spec.data.path is not None or os.path.exists(path):
         return load_dataset(path, mechanism=mechanism, size=size)
-    dataset = build_dataset(spec.data_seed, mechanism, size, spec.train_size, spec.valid_size,
-                            spec.test_size, progress=progress and _is_main())
+    dataset = build_dataset(spec.data.seed, mechanism, size, spec.data.train_size,
+                            spec.data.valid_size, spec.data.test_size,
+                            progress=progress and _is_main())
     if _is_main():
         save_dataset(dataset, path)
     return dataset
@@ -389,11 +391,11 @@ def _check_spec_file(out_dir: str, spec: SweepSpec, resume: bool) -> None:
             raise SweepError(f"{out_dir} already holds a sweep; pass resume (--resume) to "
                              "continue it, or choose another output directory")
         before = read_json(path)
-        try:  # fill in the defaults of keys added since the sweep was started
-            before = SweepSpec.from_dict(before).to_dict()
+        try:  # a flat (format 1) file, or one from before keys were added, as it reads now
+            before = SweepSpec.from_dict(before).dotted_dict()
         except SweepSpecError:
             pass  # compared as it is: the difference is reported below
-        now = spec.to_dict()
+        now = spec.dotted_dict()
         changed = [f"{k}: {before.get(k)!r} -> {now.get(k)!r}"
                    for k in sorted(set(before) | set(now)) if before.get(k) != now.get(k)]
         if changed:
@@ -545,31 +547,21 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
     history_path = os.path.join(gdir, "history.jsonl")
     group_path = os.path.join(gdir, "group.json")
     mgr = checkpoint.manager(os.path.join(gdir, "checkpoints"))
-    rows: list[dict] = []
     if checkpoint.latest_step(mgr) is not None:
         before = read_json(group_path) if os.path.exists(group_path) else {}
         if before.get("padded_runs", len(index)) != len(index):
             raise SweepError(f"{gdir}: checkpointed with {before['padded_runs']} padded runs "
                              f"on {before.get('devices')} devices; now {len(index)} on "
                              f"{mesh.size}: resume a group on the same number of devices")
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype,
-                                                               sharding=x.sharding), state)
-        try:
-            state = mgr.restore(mgr.latest_step(),
-                                args=checkpoint.ocp.args.StandardRestore(abstract))
-        except Exception as err:  # orbax raises many types for damaged or mismatched files
-            raise checkpoint.CheckpointError(
-                f"{mgr.directory}: cannot restore the sweep state ({type(err).__name__}: "
-                f"{str(err)[:300]})") from None
-        done = int(to_host(state.epoch)[0])
-        if os.path.exists(history_path):
-            rows = [r for r in read_jsonl(history_path) if r["epoch"] <= done]
     if _is_main():
         os.makedirs(gdir, exist_ok=True)
+    # A group with a checkpoint always continues (the spec was checked by run_sweep).
+    state, rows = restore_or_reset(mgr, state, history_path, resume=True,
+                                   epoch_of=lambda s: int(to_host(s.epoch)[0]),
+                                   keep_sharding=True, write=_is_main())
+    if _is_main():
         write_json(group_path, {"group": group.as_dict(), "runs": runs, "devices": mesh.size,
                                 "padded_runs": len(index)})
-        with atomic_open(history_path, "w") as handle:  # drop epochs after the checkpoint
-            handle.writelines(json.dumps(r) + "\n" for r in rows)
 
     epoch_fn, compile_seconds = _compiled_epoch(config, mesh, chunk, batches, state,
                                                 hp_global, arrays)
@@ -622,7 +614,7 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
     out_rows = []
     for i, run in enumerate(runs):
         row = {"group": group.name, **group.as_dict(), **run, "run": i,
-               "optimizer": spec.optimizer, "epochs": config.epochs,
+               "optimizer": config.optimizer, "epochs": config.epochs,
                "batch_size": config.batch_size, "train_size": n_train,
                "epochs_done": int(host_state["epoch"][i]),
                "diverged": bool(host_state["diverged"][i]),

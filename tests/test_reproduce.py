@@ -174,7 +174,7 @@ def test_paper_lookups_and_spec_keys():
     assert rp.spec_key(a) != rp.spec_key(a.replace(epochs=2))
     assert rp.spec_key(a) != rp.spec_key(a.replace(micro_batch=4))
     # specs from before micro_batch existed keep their keys (and their cached results)
-    old = {k: v for k, v in a.to_dict().items() if k not in ("name", "data_dir", "micro_batch")}
+    old = {k: v for k, v in a.flat_dict().items() if k not in ("name", "data_dir", "micro_batch")}
     digest = hashlib.sha1(json.dumps(old, sort_keys=True).encode()).hexdigest()[:8]
     assert rp.spec_key(a) == f"x-{digest}"
     with pytest.raises(rp.ReproduceError, match="unknown preset"):

@@ -1,7 +1,7 @@
-"""Training the 3D model (encoder + design head + planner) as pure, jit-compiled functions.
+"""Training the 3D model (encoder + design head + planner): the 3D task of the engine.
 
-The 2D pieces are reused as they are (``jgppn.training``: optimizer, policy cross-entropy,
-``TrainState``, ``epochs_to_reach``; ``jgppn.metrics``: %Opt / %Suc). What is new:
+The loop, evaluation and selection are :mod:`jgppn.engine`'s, the disk driver
+:func:`jgppn.run.run_epochs`; what is 3D is here (:class:`DoomTask`):
 
 - the loss: ``policy cross-entropy + design_weight · design BCE`` (default weight 1, i.e. 1:1;
   the paper gives no weighting). The policy term is the 2D one (mean over all B·O·S·S states,
@@ -14,70 +14,50 @@ The 2D pieces are reused as they are (``jgppn.training``: optimizer, policy cros
   gathered and scaled to float inside the step.
 
 ``train = make_train(config, data)`` gives ``train(key, hparams) -> (state, history)``: init,
-``config.epochs`` epochs (each a ``lax.scan`` over batches shuffled by key inside jit, then a
-validation pass), best-by-validation %Opt selection (never by test), then the selected model
-on all three splits. :func:`fit_doom` is the per-epoch driver on disk (history.jsonl,
-orbax checkpoints, resume, summary.json) over a ``jgppn.doom`` dataset directory; its epoch
-is :func:`run_epoch` in three compiled parts (:func:`train_epoch`, a validation pass over one
-compiled eval batch, :func:`finish_epoch`) so that validation, the final evaluation of all
-splits and streamed blocks share one eval program.
+``config.epochs`` epochs, best-by-validation %Opt selection (never by test), then the selected
+model on all three splits. :func:`jgppn.doom.fit.fit_doom` is the per-epoch driver on disk
+(history.jsonl, orbax checkpoints, resume, summary.json) over a ``jgppn.doom`` dataset
+directory; its epoch is :func:`jgppn.engine.train_epoch` compiled, a validation pass over one
+compiled eval batch (:func:`jgppn.engine.evaluate_on_host`) and :func:`finish_epoch`, so that
+validation, the final evaluation of all splits and streamed blocks share one eval program.
 
 Data too large for the device (the paper's 10k mazes of 15×15 at 64×64 are 110 GB of uint8
 images) can be streamed: ``fit_doom(..., stream_mazes=M)`` keeps the splits on disk and runs
-each epoch as blocks of ``M`` mazes (shards drawn in a shuffled order, mazes shuffled within
-a block, a partial batch carried to the next block; only the last partial batch of an epoch is
-dropped), with the same compiled step and the same selection rule.
+each epoch as blocks of ``M`` mazes (:mod:`jgppn.doom.stream`: shards drawn in a shuffled
+order, mazes shuffled within a block, a partial batch carried to the next block; only the last
+partial batch of an epoch is dropped), with the same compiled step and the same selection rule.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import threading
-import time
 from dataclasses import dataclass
-from functools import partial
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
-from jgppn import checkpoint
-from jgppn.fileio import append_jsonl, write_json
-from jgppn.mechanisms import get_mechanism
-from jgppn.metrics import _policy_distances, actions_from_logits, metrics_from_distances
+from jgppn import configio, engine
+from jgppn.engine import HParams, TrainConfig, TrainState
 from jgppn.models import PlannerConfig, count_params
-from jgppn.planning import _optimal_distances
-from jgppn.progress import BatchProgress
-from jgppn.run import RunError, open_run_dir, restore_or_reset
-from jgppn.training import (
-    THRESHOLDS,
-    HParams,
-    TrainConfig,
-    TrainState,
-    _cross_entropy_sum,
-    _loss_count,
-    check_hparams,
-    cross_entropy,
-    epochs_to_reach,
-    make_optimizer,
-    micro_batch_size,
-    micro_batched_grads,
-    next_state,
-    scan_batches,
-    train_run,
-)
+from jgppn.run import RunError
+from jgppn.training import cross_entropy, cross_entropy_sum, loss_count, policy_maze_metrics
 
 from .model import (
     DoomModelConfig,
-    EncoderConfig,
     design_accuracy,
     design_bce,
     fast_init_key,
     make_doom_model,
+)
+from .splits import (  # noqa: F401  (re-exported: the 3D training API)
+    DoomData,
+    DoomSplit,
+    doom_split,
+    empty_arrays,
+    load_doom_data,
+    optimal_distances_fixed,
 )
 
 METRICS = ("loss", "policy_loss", "design_loss", "acc", "opt", "suc", "interior_acc", "spl")
@@ -127,77 +107,6 @@ root, clipping 40) at learning rate 5e-4."""
 
 # ---------------------------------------------------------------------------------- data
 
-class DoomSplit(NamedTuple):
-    """A split on the device: images uint8 [N,4,S,S,3,H,W], mazes uint8 [N,S,S], goal maps
-    uint8 [N,O,S,S], actions uint8 [N,O,S,S], optimal distances int32 [N,O,S,S]."""
-
-    images: jax.Array
-    mazes: jax.Array
-    goal_maps: jax.Array
-    actions: jax.Array
-    distances: jax.Array
-
-
-class DoomData(NamedTuple):
-    train: DoomSplit
-    valid: DoomSplit
-    test: DoomSplit
-
-
-def optimal_distances_fixed(mechanism: str, mazes, goal_maps, chunk: int = 128) -> jax.Array:
-    """Optimal distances int32 [N, O, S, S] in chunks of a fixed size (the last padded), so
-    splits and blocks of every size share one compiled search."""
-    mech = get_mechanism(mechanism)
-    n = mazes.shape[0]
-    if n == 0:
-        return jnp.zeros(goal_maps.shape, jnp.int32)
-    index = np.minimum(np.arange(-(-n // chunk) * chunk), n - 1)
-    mazes, goal_maps = jnp.asarray(mazes)[index], jnp.asarray(goal_maps)[index]
-    parts = [_optimal_distances(mech, mazes[i:i + chunk], goal_maps[i:i + chunk])
-             for i in range(0, len(index), chunk)]
-    return jnp.concatenate(parts)[:n]
-
-
-def doom_split(mechanism: str, images, mazes, goal_maps, actions) -> DoomSplit:
-    """Arrays of one split (numpy or jax) on the device, with optimal distances."""
-    mazes, goal_maps, actions = (jnp.asarray(np.asarray(a, np.uint8))
-                                 for a in (mazes, goal_maps, actions))
-    images = jnp.asarray(images, jnp.uint8)
-    if images.shape[0] != mazes.shape[0] or images.shape[2:4] != mazes.shape[1:]:
-        raise ValueError(f"images {images.shape} do not match mazes {mazes.shape}")
-    return DoomSplit(images, mazes, goal_maps, actions,
-                     optimal_distances_fixed(mechanism, mazes, goal_maps))
-
-
-def load_doom_data(directory, splits=("train", "valid", "test")) -> tuple[DoomData, dict]:
-    """A ``jgppn.doom`` dataset directory as :class:`DoomData` (and its build config)."""
-    from .dataset import load_doom_split, load_manifest
-
-    config = load_manifest(directory)["config"]
-    parts = {}
-    for name in ("train", "valid", "test"):
-        if name in splits:
-            arrays = load_doom_split(directory, name,
-                                     ("images", "mazes", "goal_maps", "actions"))
-        else:
-            arrays = {}
-        if not arrays:
-            arrays = _empty_arrays(config)
-        parts[name] = doom_split(config["mechanism"], arrays["images"], arrays["mazes"],
-                                 arrays["goal_maps"], arrays["actions"])
-        del arrays
-    return DoomData(**parts), config
-
-
-def _empty_arrays(config: dict) -> dict:
-    s, h = config["size"], config["image_size"]
-    o = get_mechanism(config["mechanism"]).num_orientations
-    return {"images": np.zeros((0, 4, s, s, 3, h, h), np.uint8),
-            "mazes": np.zeros((0, s, s), np.uint8),
-            "goal_maps": np.zeros((0, o, s, s), np.uint8),
-            "actions": np.zeros((0, o, s, s), np.uint8)}
-
-
 def check_data_matches(config: DoomTrainConfig, data_config: dict, num_train: int,
                        num_valid: int, path: str = "dataset") -> None:
     """A ValueError if a dataset (its build config and sizes) cannot feed ``config``."""
@@ -214,11 +123,7 @@ def check_data_matches(config: DoomTrainConfig, data_config: dict, num_train: in
         raise ValueError(f"{path} has an empty validation split: nothing to select a model by")
 
 
-def _take(split: DoomSplit, index) -> DoomSplit:
-    return DoomSplit(*(a[index] for a in split))
-
-
-# ------------------------------------------------------------------------------ the model
+# ------------------------------------------------------------------------------ the task
 
 class EpochMetrics(NamedTuple):
     """One epoch: train (batches seen, before each update) and validation means."""
@@ -255,138 +160,116 @@ def per_maze_metrics(config: DoomTrainConfig, batch: DoomSplit, logits, design_l
         logits, batch.actions, batch.mazes)
     design = jax.vmap(lambda d, m: design_bce(d[None], m[None]))(design_logits, batch.mazes)
     acc = design_accuracy(design_logits, batch.mazes)
-    mech = get_mechanism(config.planner.mechanism)
-    achieved = _policy_distances(mech, batch.mazes, batch.goal_maps,
-                                 actions_from_logits(logits))
-    pm = metrics_from_distances(batch.mazes, batch.distances, achieved)
+    pm = policy_maze_metrics(config.planner.mechanism, batch, logits)
     return jnp.stack([policy + config.design_weight * design, policy, design, acc,
                       pm.optimal, pm.success,
                       design_accuracy(design_logits, batch.mazes, interior=True), pm.spl],
                      axis=1)
 
 
+@dataclass(frozen=True)
+class DoomTask:
+    """The 3D task for :mod:`jgppn.engine`: images and a goal map to a predicted design and a
+    policy planned on it; the loss and the :data:`METRICS` of the module doc."""
+
+    config: DoomTrainConfig
+
+    metrics: ClassVar[tuple[str, ...]] = METRICS
+    final_splits: ClassVar[tuple[tuple[str, str], ...]] = (
+        ("best_train", "train"), ("best_val", "valid"), ("test", "test"))
+
+    @property
+    def train_config(self) -> TrainConfig:
+        return self.config.train_config
+
+    def init_params(self, key, sample):
+        model = make_doom_model(self.config.model)
+        return model.init(fast_init_key(key), sample.images[:1],
+                          sample.goal_maps[:1])["params"]
+
+    def loss_count(self, batch):
+        return loss_count(batch.mazes, self.config.planner.num_orientations,
+                          self.config.mask_walls)
+
+    def loss(self, params, part, count):
+        """``part``'s share of the whole batch's loss (the same maths in micro-batches)."""
+        config = self.config
+        logits, design_logits = forward(config, params, part)
+        policy = cross_entropy_sum(logits, part.actions, part.mazes, config.mask_walls) / count
+        design = design_bce(design_logits, part.mazes) * (part.mazes.shape[0]
+                                                          / config.batch_size)
+        return policy + config.design_weight * design, (logits, design_logits)
+
+    def batch_metrics(self, batch, outputs, loss):
+        return per_maze_metrics(self.config, batch, *outputs).mean(axis=0)
+
+    def forward(self, params, batch):
+        return forward(self.config, params, batch)
+
+    def eval_micro_batch(self, batch: int, maze_size: int) -> int:
+        return batch  # the 3D evaluation runs whole batches
+
+    def maze_metrics(self, batch, outputs):
+        return per_maze_metrics(self.config, batch, *outputs)
+
+
 def init_state(config: DoomTrainConfig, key, hparams: HParams, sample: DoomSplit) -> TrainState:
     """Fresh parameters and optimizer state (``sample`` shapes the init)."""
-    model = make_doom_model(config.model)
-    init_key, run_key = jax.random.split(key)
-    params = model.init(fast_init_key(init_key), sample.images[:1],
-                        sample.goal_maps[:1])["params"]
-    opt_state = make_optimizer(config.train_config, hparams).init(params)
-    return TrainState(params, opt_state, params, jnp.float32(-1.0), jnp.int32(-1),
-                      jnp.int32(0), jax.random.key_data(run_key), jnp.bool_(False))
+    return engine.init_state(DoomTask(config), key, hparams, sample)
 
 
 def evaluate_sums(config: DoomTrainConfig, params, split: DoomSplit):
     """Sums over the mazes of ``split`` of the :data:`METRICS` ([8]); padded batches are
     weighted out, so each maze counts once. Divide by ``len(split)`` for means."""
-    n = split.mazes.shape[0]
-    if n == 0:
-        return jnp.zeros(len(METRICS), jnp.float32)
-    size = min(config.eval_batch_size, n)
-    num_batches = -(-n // size)
-    index = jnp.arange(num_batches * size) % n
-    weight = (jnp.arange(num_batches * size) < n).astype(jnp.float32).reshape(num_batches, size)
-
-    def one(args):
-        idx, w = args
-        batch = _take(split, idx)
-        logits, design_logits = forward(config, params, batch)
-        return (per_maze_metrics(config, batch, logits, design_logits) * w[:, None]).sum(0)
-
-    return jax.lax.map(one, (index.reshape(num_batches, size), weight)).sum(axis=0)
+    return engine.evaluate_sums(DoomTask(config), params, split)
 
 
 def evaluate_params(config: DoomTrainConfig, params, split: DoomSplit):
     """Means over ``split`` of the :data:`METRICS`, float32 [8]."""
-    return evaluate_sums(config, params, split) / max(split.mazes.shape[0], 1)
+    return engine.evaluate(DoomTask(config), params, split)
+
+
+def evaluate_batched(config: DoomTrainConfig, params, split: DoomSplit) -> np.ndarray:
+    """Means of the :data:`METRICS` like :func:`evaluate_params`, as a host loop over one
+    compiled batch (:func:`jgppn.engine.evaluate_on_host`). float64 [8]."""
+    return engine.evaluate_on_host(DoomTask(config), params, split)
 
 
 def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
                 split: DoomSplit, order, on_batches=None):
-    """Updates over the batches ``order`` int [num_batches, B] of ``split`` (a ``lax.scan``).
-
-    Returns ``(params, opt_state, per_batch [num_batches, 8])`` (metrics before each update).
-    ``on_batches``: an optional host callable shown the batches done (static; see
-    :func:`jgppn.training.scan_batches`).
-    """
-    tx = make_optimizer(config.train_config, hparams)
-    micro = micro_batch_size(config.train_config, config.batch_size, split.mazes.shape[1])
-
-    def loss_fn(p, part, policy_count):
-        """``part``'s share of the whole batch's loss (the same maths in micro-batches)."""
-        logits, design_logits = forward(config, p, part)
-        policy = _cross_entropy_sum(logits, part.actions, part.mazes,
-                                    config.mask_walls) / policy_count
-        design = design_bce(design_logits, part.mazes) * (part.mazes.shape[0]
-                                                          / config.batch_size)
-        return policy + config.design_weight * design, (logits, design_logits)
-
-    def step(carry, index):
-        p, o = carry
-        batch = _take(split, index)
-        count = _loss_count(batch.mazes, config.planner.num_orientations, config.mask_walls)
-        (_, (logits, design_logits)), grads = micro_batched_grads(
-            jax.value_and_grad(partial(loss_fn, policy_count=count), has_aux=True), p, batch,
-            micro)
-        updates, o = tx.update(grads, o, p)
-        m = per_maze_metrics(config, batch, jax.lax.stop_gradient(logits),
-                             jax.lax.stop_gradient(design_logits)).mean(axis=0)
-        return (optax.apply_updates(p, updates), o), m
-
-    (params, opt_state), per_batch = scan_batches(step, (params, opt_state), order,
-                                                  on_batches)
-    return params, opt_state, per_batch
+    """Updates over the batches ``order`` int [num_batches, B] of ``split`` (a ``lax.scan``):
+    ``(params, opt_state, per_batch [num_batches, 8])`` (metrics before each update); see
+    :func:`jgppn.engine.train_steps`."""
+    return engine.train_steps(DoomTask(config), params, opt_state, hparams, split, order,
+                              on_batches)
 
 
 def finish_epoch(state: TrainState, params, opt_state, key, train_means, val_means):
     """The epoch's new state (divergence, best-by-validation-%Opt selection) and metrics."""
-    finite = jnp.all(jnp.isfinite(train_means)) & jnp.all(jnp.isfinite(val_means))
-    new_state = next_state(state, params, opt_state, key, finite,
-                           val_means[METRICS.index("opt")])
-    return new_state, EpochMetrics(*train_means, *val_means, new_state.diverged)
+    state, metrics = engine.finish_epoch(METRICS, state, params, opt_state, key, train_means,
+                                         val_means)
+    return state, EpochMetrics(**metrics)
 
 
 def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
                 train: DoomSplit, on_batches=None):
-    """The training half of an epoch: shuffle by the state's key, scan over the batches (the
-    last partial batch dropped). ``(params, opt_state, next key, train means [8])``.
-    ``on_batches``: see :func:`train_steps`."""
-    key = jax.random.wrap_key_data(state.key)
-    key, shuffle_key = jax.random.split(key)
-    n = train.mazes.shape[0]
-    num_batches = n // config.batch_size
-    order = jax.random.permutation(shuffle_key, n)[: num_batches * config.batch_size]
-    params, opt_state, per_batch = train_steps(
-        config, state.params, state.opt_state, hparams, train,
-        order.reshape(num_batches, config.batch_size), on_batches)
-    return params, opt_state, key, per_batch.mean(axis=0)
+    """The training half of an epoch: ``(params, opt_state, next key, train means [8])``
+    (:func:`jgppn.engine.train_epoch`)."""
+    return engine.train_epoch(DoomTask(config), state, hparams, train, on_batches)
 
 
 def run_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
               data: DoomData, on_batches=None) -> tuple[TrainState, EpochMetrics]:
-    """One epoch: :func:`train_epoch`, the validation pass, :func:`finish_epoch`; pure (jit it
-    with ``config`` and ``on_batches`` static; see :func:`train_steps`)."""
-    params, opt_state, key, train = train_epoch(config, state, hparams, data.train,
-                                                on_batches)
-    val = evaluate_params(config, params, data.valid)
-    return finish_epoch(state, params, opt_state, key, train, val)
+    """One epoch: training, the validation pass and the selection; pure (jit it with
+    ``config`` and ``on_batches`` static)."""
+    state, metrics = engine.run_epoch(DoomTask(config), state, hparams, data, on_batches)
+    return state, EpochMetrics(**metrics)
 
 
 def selected_model_metrics(config: DoomTrainConfig, state: TrainState, data: DoomData) -> dict:
     """The selected (best-by-validation) model on train, valid and test: ``best_train_*``,
     ``best_val_*``, ``test_*`` for each of :data:`METRICS`."""
-    out = {}
-    for prefix, split in (("best_train", data.train), ("best_val", data.valid),
-                          ("test", data.test)):
-        means = evaluate_params(config, state.best_params, split)
-        out.update({f"{prefix}_{name}": means[i] for i, name in enumerate(METRICS)})
-    return out
-
-
-@partial(jax.jit, static_argnames="config")
-def _train(config: DoomTrainConfig, key, hparams: HParams, data: DoomData):
-    return train_run(config, key, hparams, data, init=init_state, epoch=run_epoch,
-                     final=selected_model_metrics)
+    return engine.selected_model_metrics(DoomTask(config), state, data)
 
 
 def make_train(config: DoomTrainConfig, data: DoomData):
@@ -394,14 +277,9 @@ def make_train(config: DoomTrainConfig, data: DoomData):
 
     ``history``: per epoch the fields of :class:`EpochMetrics` ([epochs]); ``epochs_to_reach``
     ([4]: 50/75/90/95 validation %Opt); the selected model's ``best_train_*``, ``best_val_*``
-    and ``test_*`` metrics.
+    and ``test_*`` metrics. ``hparams`` left out: :data:`PAPER_HPARAMS`.
     """
-
-    def train(key, hparams: HParams = PAPER_HPARAMS):
-        return _train(config, key, HParams(*(jnp.asarray(v, jnp.float32) for v in hparams)),
-                      data)
-
-    return train
+    return engine.make_train(DoomTask(config), data, PAPER_HPARAMS)
 
 
 jit_run_epoch = jax.jit(run_epoch, static_argnames=("config", "on_batches"))
@@ -410,26 +288,6 @@ jit_init_state = jax.jit(init_state, static_argnames="config")
 jit_evaluate_sums = jax.jit(evaluate_sums, static_argnames="config")
 jit_train_steps = jax.jit(train_steps, static_argnames=("config", "on_batches"))
 jit_finish_epoch = jax.jit(finish_epoch)
-
-
-@partial(jax.jit, static_argnames="config")
-def _eval_batch(config: DoomTrainConfig, params, batch: DoomSplit, weight):
-    logits, design_logits = forward(config, params, batch)
-    return (per_maze_metrics(config, batch, logits, design_logits) * weight[:, None]).sum(0)
-
-
-def evaluate_batched(config: DoomTrainConfig, params, split: DoomSplit) -> np.ndarray:
-    """Means of the :data:`METRICS` like :func:`evaluate_params`, but as a host loop over
-    one compiled batch of ``eval_batch_size`` mazes (the last padded and weighted out), so
-    every split and block shares one program. float64 [8]."""
-    n, size = split.mazes.shape[0], config.eval_batch_size
-    sums = jnp.zeros(len(METRICS), jnp.float32)
-    for start in range(0, n, size):  # dispatched asynchronously; one sync at the end
-        index = np.arange(start, start + size)
-        weight = jnp.asarray(index < n, jnp.float32)
-        batch = _take(split, jnp.asarray(index % n))
-        sums = sums + _eval_batch(config, params, batch, weight)
-    return np.asarray(sums, np.float64) / max(n, 1)
 
 
 def num_params(config: DoomTrainConfig, sample: DoomSplit) -> dict:
@@ -445,22 +303,15 @@ def num_params(config: DoomTrainConfig, sample: DoomSplit) -> dict:
 # ------------------------------------------------------------------------- configuration
 
 def config_to_dict(config: DoomTrainConfig) -> dict:
-    """JSON-ready dict (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    """JSON-ready dict (tuples become lists) with its format version
+    (:func:`jgppn.configio.to_record`)."""
+    return configio.to_record(config)
 
 
 def config_from_dict(raw: dict) -> DoomTrainConfig:
-    """The inverse of :func:`config_to_dict`."""
-    raw = dict(raw)
-    model = dict(raw.pop("model", {}))
-    encoder = dict(model.pop("encoder", {}))
-    for name in ("channels", "geometry"):
-        if encoder.get(name) is not None:
-            encoder[name] = tuple(encoder[name])
-    return DoomTrainConfig(model=DoomModelConfig(planner=PlannerConfig(**model.pop("planner",
-                                                                                   {})),
-                                                 encoder=EncoderConfig(**encoder), **model),
-                           **raw)
+    """The inverse of :func:`config_to_dict`, also of dicts stored before the format entry
+    or a field existed (defaults filled in); unknown fields are a :class:`RunError`."""
+    return configio.from_record(DoomTrainConfig, raw, error=RunError)
 
 
 def normalised_config_dict(raw: dict) -> dict:
@@ -468,289 +319,21 @@ def normalised_config_dict(raw: dict) -> dict:
     return config_to_dict(config_from_dict(raw))
 
 
-# ------------------------------------------------------------------------------ streaming
+def __getattr__(name: str):
+    # The disk driver and the streamed epoch live in jgppn.doom.fit, which imports this
+    # module; they stay importable from here, as they were.
+    if name in ("fit_doom", "stream_epoch", "stream_evaluate"):
+        from . import fit
 
-def _load_shard(directory, entry: dict, keys) -> dict:
-    path = os.path.join(os.fspath(directory), entry["file"])
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: shard missing (build not finished?)")
-    with np.load(path) as shard:
-        return {key: shard[key] for key in keys}
-
-
-def _stream_blocks(directory, split: str, block_mazes: int, batch: int, rng,
-                   keys=("images", "mazes", "goal_maps", "actions")):
-    """Yield dicts of numpy arrays, each a whole number of batches (``block_mazes`` mazes,
-    the last possibly fewer), reading one shard at a time: shards in ``rng``'s order (None:
-    file order, no shuffling), mazes shuffled within a block, a remainder carried on; only
-    the final partial batch is dropped (``batch`` 1 keeps every maze)."""
-    from .dataset import load_manifest
-
-    entries = load_manifest(directory)["shards"][split]
-    order = np.arange(len(entries)) if rng is None else rng.permutation(len(entries))
-    buffer: dict[str, list] = {k: [] for k in keys}
-    have = 0
-
-    def cut(count):
-        nonlocal have
-        joined = {k: np.concatenate(v) for k, v in buffer.items()}
-        if rng is not None:
-            perm = rng.permutation(len(joined["mazes"]))
-            joined = {k: v[perm] for k, v in joined.items()}
-        for k in keys:
-            buffer[k] = [joined[k][count:]]
-        have = len(joined["mazes"]) - count
-        return {k: v[:count] for k, v in joined.items()}
-
-    for i in order:
-        shard = _load_shard(directory, entries[i], keys)
-        for k in keys:
-            buffer[k].append(shard[k])
-        have += len(shard["mazes"])
-        del shard
-        while have >= block_mazes:
-            yield cut(block_mazes)
-    last = (have // batch) * batch
-    if last:
-        yield cut(last)
-
-
-def _prefetch(iterator):
-    """Run ``iterator`` one item ahead in a thread (reading shards while the device trains)."""
-    sentinel = object()
-    slot: list = []
-    ready = threading.Semaphore(0)
-    free = threading.Semaphore(1)
-
-    def work():
-        try:
-            for item in iterator:
-                free.acquire()
-                slot.append(item)
-                ready.release()
-        except BaseException as err:  # re-raised in the consumer
-            free.acquire()
-            slot.append(err)
-            ready.release()
-            return
-        free.acquire()
-        slot.append(sentinel)
-        ready.release()
-
-    threading.Thread(target=work, daemon=True).start()
-    while True:
-        ready.acquire()
-        item = slot.pop()
-        free.release()
-        if item is sentinel:
-            return
-        if isinstance(item, BaseException):
-            raise item
-        yield item
-
-
-def _device_block(mechanism, arrays) -> DoomSplit:
-    return doom_split(mechanism, arrays["images"], arrays["mazes"], arrays["goal_maps"],
-                      arrays["actions"])
-
-
-def stream_evaluate(config: DoomTrainConfig, params, directory, split: str,
-                    block_mazes: int) -> np.ndarray:
-    """Means of the :data:`METRICS` over a split read block by block from disk."""
-    sums, n = np.zeros(len(METRICS)), 0
-    for arrays in _prefetch(_stream_blocks(directory, split, block_mazes, 1, None)):
-        block = _device_block(config.planner.mechanism, arrays)
-        count = block.mazes.shape[0]
-        sums += evaluate_batched(config, params, block) * count
-        n += count
-    return sums / max(n, 1)
-
-
-def stream_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams, directory,
-                 block_mazes: int, on_batches=None) -> tuple[TrainState, EpochMetrics]:
-    """One epoch streamed from disk: the same state transition as :func:`run_epoch` (the
-    shuffle differs: a numpy generator seeded by the state's key). ``on_batches(done)``, when
-    given, is called on the host after each block with the batches done so far."""
-    key = jax.random.wrap_key_data(state.key)
-    key, shuffle_key = jax.random.split(key)
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(shuffle_key)))
-    params, opt_state, sums, count = state.params, state.opt_state, 0.0, 0
-    b = config.batch_size
-    for arrays in _prefetch(_stream_blocks(directory, "train", block_mazes, b, rng)):
-        block = _device_block(config.planner.mechanism, arrays)
-        order = jnp.arange(block.mazes.shape[0], dtype=jnp.int32).reshape(-1, b)
-        params, opt_state, per_batch = jit_train_steps(config, params, opt_state, hparams,
-                                                       block, order)
-        sums = sums + np.asarray(per_batch).sum(axis=0)  # waits for the block
-        count += per_batch.shape[0]
-        if on_batches is not None:
-            on_batches(count)
-    train = jnp.asarray(sums / max(count, 1), jnp.float32)
-    val = jnp.asarray(stream_evaluate(config, params, directory, "valid", block_mazes),
-                      jnp.float32)
-    return jit_finish_epoch(state, params, opt_state, key, train, val)
-
-
-# ---------------------------------------------------------------------------- the driver
-
-# The sink of the in-epoch bar of every 3D run of the process (programs are cached by it).
-_BATCHES = BatchProgress()
-
-
-def _row(metrics: EpochMetrics) -> dict:
-    return {name: (bool(v) if name == "diverged" else float(v))
-            for name, v in metrics._asdict().items()}
-
-
-def _sample(config: DoomTrainConfig, data_config: dict) -> DoomSplit:
-    arrays = _empty_arrays(data_config)
-    s, h, o = data_config["size"], data_config["image_size"], arrays["goal_maps"].shape[1]
-    return DoomSplit(jnp.zeros((1, 4, s, s, 3, h, h), jnp.uint8),
-                     jnp.zeros((1, s, s), jnp.uint8), jnp.zeros((1, o, s, s), jnp.uint8),
-                     jnp.zeros((1, o, s, s), jnp.uint8), jnp.zeros((1, o, s, s), jnp.int32))
-
-
-def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
-             hparams: HParams = PAPER_HPARAMS, resume: bool = False,
-             progress: bool = True, stream_mazes: int | None = None, on_epoch=None) -> dict:
-    """Train ``config`` on the 3D dataset in ``data_dir`` into ``run_dir``; the summary.
-
-    ``run_dir`` gets config.json, history.jsonl (one row per epoch), checkpoints/ (orbax, the
-    last two epochs) and summary.json. ``resume=True`` continues the last checkpoint of the
-    same settings; without it an existing run is refused. ``stream_mazes`` (a multiple of the
-    batch size): read the data from disk in blocks of that many mazes instead of holding it
-    on the device. ``on_epoch(epoch, row)`` is called after each epoch is on disk.
-    ``progress`` shows an epoch bar and, during each epoch, a bar of its batches (mazes/s,
-    time left); False compiles the epoch without any callback.
-    """
-    from .dataset import load_manifest
-
-    run_dir = os.path.abspath(os.fspath(run_dir))
-    data_dir = os.path.abspath(os.fspath(data_dir))
-    manifest = load_manifest(data_dir)
-    data_config = manifest["config"]
-    check_data_matches(config, data_config, data_config["num"]["train"],
-                       data_config["num"]["valid"], data_dir)
-    if stream_mazes is not None and (stream_mazes < config.batch_size
-                                     or stream_mazes % config.batch_size):
-        raise ValueError(f"stream_mazes must be a multiple of the batch size "
-                         f"{config.batch_size}, got {stream_mazes}")
-    hp = check_hparams(hparams)
-    record = {"config": config_to_dict(config),
-              "hparams": {k: float(v) for k, v in hparams._asdict().items()},
-              "seed": int(seed), "data": data_dir, "data_config": data_config}
-    history_path = os.path.join(run_dir, "history.jsonl")
-    open_run_dir(run_dir, record, ("config", "hparams", "seed", "data_config"), resume,
-                 normalise={"config": normalised_config_dict})
-
-    tic = time.perf_counter()
-    data = None
-    if stream_mazes is None:
-        data, _ = load_doom_data(data_dir)
-        sample = data.train
-    else:
-        sample = _sample(config, data_config)
-    load_seconds = time.perf_counter() - tic
-    # The per-epoch programs do not depend on the number of epochs: compile them for a
-    # config with epochs=1, so runs of any length (and resumed cells) share them.
-    program = dataclasses.replace(config, epochs=1)
-    state = jit_init_state(program, jax.random.key(seed), hp, sample)
-    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
-    state, rows = restore_or_reset(mgr, state, history_path, resume)
-    # Restored arrays are "committed" to a device; fresh ones are not, and jit compiles anew
-    # for the difference. A host round trip makes them fresh (the state is small).
-    state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
-
-    compile_seconds = 0.0
-    batches = _BATCHES if progress else None
-    if data is not None:
-        tic = time.perf_counter()
-        compiled = jit_train_epoch.lower(program, state, hp, data.train,
-                                         on_batches=batches).compile()
-        compile_seconds = time.perf_counter() - tic
-
-        def epoch_fn(s):
-            params, opt_state, key, train = compiled(s, hp, data.train)
-            val = jnp.asarray(evaluate_batched(program, params, data.valid), jnp.float32)
-            return jit_finish_epoch(s, params, opt_state, key, train, val)
-    else:
-        def epoch_fn(s):
-            return stream_epoch(program, s, hp, data_dir, stream_mazes, batches)
-
-    num_train = data_config["num"]["train"] // config.batch_size * config.batch_size
-    from jgppn.progress import bar as progress_bar
-
-    bar = progress_bar(config.epochs, initial=int(state.epoch), unit="epoch",
-               desc=f"3d {config.planner.model} {config.planner.mechanism}",
-               disable=not progress)
-    while int(state.epoch) < config.epochs and not bool(state.diverged):
-        if batches is not None:
-            batches.start(num_train // config.batch_size, num_train,
-                          f"epoch {int(state.epoch) + 1}")
-        tic = time.perf_counter()
-        try:
-            state, metrics = epoch_fn(state)
-            jax.block_until_ready(state)
-        finally:
-            if batches is not None:
-                batches.close()
-        wall = time.perf_counter() - tic
-        row = {"epoch": int(state.epoch), **_row(metrics), "wall_seconds": wall,
-               "train_mazes_per_second": num_train / wall}
-        append_jsonl(history_path, row)
-        checkpoint.save(mgr, int(state.epoch), state)
-        rows.append(row)
-        bar.set_postfix(loss=f"{row['train_loss']:.3f}", acc=f"{row['val_acc']:.3f}",
-                        val_opt=f"{row['val_opt']:.3f}")
-        bar.update(1)
-        if on_epoch is not None:
-            on_epoch(int(state.epoch), row)
-    bar.close()
-    mgr.close()
-
-    tic = time.perf_counter()
-    final = {}
-    for prefix, split in (("best_train", "train"), ("best_val", "valid"), ("test", "test")):
-        if data is not None:
-            means = evaluate_batched(program, state.best_params, getattr(data, split))
-        else:
-            means = stream_evaluate(program, state.best_params, data_dir, split,
-                                    stream_mazes)
-        final.update({f"{prefix}_{name}": float(means[i]) for i, name in enumerate(METRICS)})
-    final_seconds = time.perf_counter() - tic
-    val_curve = np.array([r["val_opt"] for r in rows], np.float32)
-    reach = np.asarray(epochs_to_reach(val_curve)) if rows else -np.ones(len(THRESHOLDS), int)
-    walls = [r["wall_seconds"] for r in rows]
-    planner = config.planner
-    summary = {
-        "model": planner.model, "mechanism": planner.mechanism, "size": data_config["size"],
-        "image_size": data_config["image_size"], "k": planner.k, "f": planner.f,
-        "l_h": planner.l_h, "l_q": planner.l_q, "seed": int(seed),
-        "learning_rate": record["hparams"]["learning_rate"],
-        "design_weight": config.design_weight, "epochs": config.epochs,
-        "epochs_done": int(state.epoch), "diverged": bool(state.diverged),
-        "best_epoch": int(state.best_epoch), **final,
-        "epochs_to_reach": {f"{int(t * 100)}": int(e)
-                            for t, e in zip(THRESHOLDS, reach, strict=True)},
-        "num_params": num_params(config, sample),
-        "train_mazes_per_second": (num_train * len(walls) / sum(walls) if walls else None),
-        "epoch_seconds_mean": (float(np.mean(walls)) if walls else None),
-        "compile_seconds": compile_seconds, "load_seconds": load_seconds,
-        "final_eval_seconds": final_seconds, "streamed": stream_mazes is not None,
-        "train_size": data_config["num"]["train"], "valid_size": data_config["num"]["valid"],
-        "test_size": data_config["num"]["test"],
-    }
-    write_json(os.path.join(run_dir, "summary.json"), summary)
-    return summary
+        return getattr(fit, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [
-    "METRICS", "DoomData", "DoomSplit", "DoomTrainConfig", "EpochMetrics", "RunError",
-    "check_data_matches", "config_from_dict", "config_to_dict", "doom_split",
-    "normalised_config_dict",
-    "optimal_distances_fixed",
-    "evaluate_params", "evaluate_sums", "finish_epoch", "fit_doom", "forward", "init_state",
-    "load_doom_data", "make_train", "num_params", "PAPER_HPARAMS", "per_maze_metrics",
-    "evaluate_batched", "run_epoch", "selected_model_metrics", "stream_epoch", "stream_evaluate",
-    "train_epoch", "train_steps",
+    "METRICS", "DoomData", "DoomSplit", "DoomTask", "DoomTrainConfig", "EpochMetrics",
+    "RunError", "check_data_matches", "config_from_dict", "config_to_dict", "doom_split",
+    "normalised_config_dict", "optimal_distances_fixed", "evaluate_params", "evaluate_sums",
+    "finish_epoch", "forward", "init_state", "load_doom_data", "make_train",
+    "num_params", "PAPER_HPARAMS", "per_maze_metrics", "evaluate_batched", "run_epoch",
+    "selected_model_metrics", "train_epoch", "train_steps",
 ]
