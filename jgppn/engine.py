@@ -40,16 +40,17 @@ OPTIMIZERS = ("rmsprop", "adam", "sgd")
 THRESHOLDS = (0.5, 0.75, 0.9, 0.95)
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    """Static settings of a training run (shapes, loop lengths, choices).
+@dataclass(frozen=True, kw_only=True)
+class TrainSettings:
+    """The static settings every training run has, whatever its model (shapes, loop lengths,
+    choices); :class:`TrainConfig` (2D) and :class:`jgppn.doom.training.DoomTrainConfig` (3D)
+    add their model. Keyword-only, so each subclass's model is its one positional field.
 
     ``micro_batch`` (speed only, see :func:`micro_batch_size`): mazes per forward/backward
     pass; a batch is processed as micro-batches in turn and their gradients summed, the same
     maths as one pass (the loss keeps its whole-batch normalisation). 0: automatic.
     """
 
-    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     epochs: int = 30
     batch_size: int = 32
     optimizer: str = "rmsprop"
@@ -66,6 +67,13 @@ class TrainConfig:
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; expected one of "
                              f"{OPTIMIZERS}")
+
+
+@dataclass(frozen=True)
+class TrainConfig(TrainSettings):
+    """Static settings of a 2D training run: the planner and :class:`TrainSettings`."""
+
+    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
 
 
 class HParams(NamedTuple):

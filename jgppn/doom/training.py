@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jgppn import configio, engine
-from jgppn.engine import HParams, TrainConfig, TrainState
+from jgppn.engine import HParams, TrainConfig, TrainSettings, TrainState
 from jgppn.models import PlannerConfig, count_params
 from jgppn.run import RunError
 from jgppn.training import cross_entropy, cross_entropy_sum, loss_count, policy_maze_metrics
@@ -67,21 +67,18 @@ without the border cells (see :func:`jgppn.doom.model.design_accuracy`); ``spl``
 
 
 @dataclass(frozen=True)
-class DoomTrainConfig:
-    """Static settings of a 3D training run. ``design_weight`` scales the design BCE;
-    ``micro_batch`` is the 2D one (:func:`jgppn.training.micro_batch_size`; 0: automatic)."""
+class DoomTrainConfig(TrainSettings):
+    """Static settings of a 3D training run: the model, :class:`jgppn.engine.TrainSettings`
+    (100 epochs and evaluation batches of 32 by default) and ``design_weight``, the scale of
+    the design BCE in the loss."""
 
     model: DoomModelConfig = dataclasses.field(default_factory=DoomModelConfig)
-    epochs: int = 100
-    batch_size: int = 32
-    optimizer: str = "rmsprop"
-    mask_walls: bool = False
-    eval_batch_size: int = 32
-    design_weight: float = 1.0
-    micro_batch: int = 0
+    epochs: int = dataclasses.field(default=100, kw_only=True)
+    eval_batch_size: int = dataclasses.field(default=32, kw_only=True)
+    design_weight: float = dataclasses.field(default=1.0, kw_only=True)
 
     def __post_init__(self):
-        _ = self.train_config  # validates the shared fields
+        super().__post_init__()
         if not (isinstance(self.design_weight, int | float) and self.design_weight >= 0
                 and np.isfinite(self.design_weight)):
             raise ValueError(f"design_weight must be a finite number >= 0, "
