@@ -140,8 +140,7 @@ def train_config(preset: Preset, model: str, mechanism: str):
 def run_cell(preset: Preset, model: str, mechanism: str, data: str, run_dir: str, seed: int,
              progress: bool) -> dict:
     """The summary of one (model, mechanism) cell: read if finished, else trained/resumed."""
-    from jgppn.doom.fit import fit_doom
-    from jgppn.doom.training import RunError, config_to_dict, normalised_config_dict
+    from jgppn.doom.fit import RunError, config_to_dict, fit_doom, normalised_config_dict
     from jgppn.fileio import read_json
     from jgppn.training import HParams
 

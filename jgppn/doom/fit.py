@@ -1,6 +1,7 @@
 """The 3D run on disk: :func:`fit_doom` over a ``jgppn.doom`` dataset directory, held on the
 device or streamed from its shards (:func:`stream_epoch`), on the shared driver
-:func:`jgppn.run.run_epochs` (history.jsonl, orbax checkpoints, resume, summary.json)."""
+:func:`jgppn.run.run_epochs` (history.jsonl, orbax checkpoints, resume, summary.json); the
+run record's config (:func:`config_to_dict`, :func:`config_from_dict`)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jgppn import configio
 from jgppn.engine import HParams, TrainState, check_hparams
 from jgppn.fileio import write_json
-from jgppn.run import open_run_dir, progress_summary, run_epochs
+from jgppn.run import RunError, open_run_dir, progress_summary, run_epochs
 
 from .splits import DoomSplit, doom_split, empty_arrays, load_doom_data
 from .stream import prefetch, stream_blocks
@@ -25,15 +27,30 @@ from .training import (
     DoomTrainConfig,
     EpochMetrics,
     check_data_matches,
-    config_to_dict,
     evaluate_batched,
     jit_finish_epoch,
     jit_init_state,
     jit_train_epoch,
     jit_train_steps,
-    normalised_config_dict,
     num_params,
 )
+
+
+def config_to_dict(config: DoomTrainConfig) -> dict:
+    """JSON-ready dict (tuples become lists) with its format version
+    (:func:`jgppn.configio.to_record`)."""
+    return configio.to_record(config)
+
+
+def config_from_dict(raw: dict) -> DoomTrainConfig:
+    """The inverse of :func:`config_to_dict`, also of dicts stored before the format entry
+    or a field existed (defaults filled in); unknown fields are a :class:`RunError`."""
+    return configio.from_record(DoomTrainConfig, raw, error=RunError)
+
+
+def normalised_config_dict(raw: dict) -> dict:
+    """A stored config dict with the defaults of fields added since it was written."""
+    return config_to_dict(config_from_dict(raw))
 
 
 def _device_block(mechanism, arrays) -> DoomSplit:

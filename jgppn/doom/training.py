@@ -38,10 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jgppn import configio, engine
+from jgppn import engine
 from jgppn.engine import HParams, TrainConfig, TrainSettings, TrainState
 from jgppn.models import PlannerConfig, count_params
-from jgppn.run import RunError
 from jgppn.training import cross_entropy, cross_entropy_sum, loss_count, policy_maze_metrics
 
 from .model import (
@@ -297,29 +296,11 @@ def num_params(config: DoomTrainConfig, sample: DoomSplit) -> dict:
     return counts
 
 
-# ------------------------------------------------------------------------- configuration
-
-def config_to_dict(config: DoomTrainConfig) -> dict:
-    """JSON-ready dict (tuples become lists) with its format version
-    (:func:`jgppn.configio.to_record`)."""
-    return configio.to_record(config)
-
-
-def config_from_dict(raw: dict) -> DoomTrainConfig:
-    """The inverse of :func:`config_to_dict`, also of dicts stored before the format entry
-    or a field existed (defaults filled in); unknown fields are a :class:`RunError`."""
-    return configio.from_record(DoomTrainConfig, raw, error=RunError)
-
-
-def normalised_config_dict(raw: dict) -> dict:
-    """A stored config dict with the defaults of fields added since it was written."""
-    return config_to_dict(config_from_dict(raw))
-
-
 def __getattr__(name: str):
-    # The disk driver and the streamed epoch live in jgppn.doom.fit, which imports this
-    # module; they stay importable from here, as they were.
-    if name in ("fit_doom", "stream_epoch", "stream_evaluate"):
+    # The disk layer (the driver, the streamed epoch, the run record's config) lives in
+    # jgppn.doom.fit, which imports this module; its names stay importable from here.
+    if name in ("fit_doom", "stream_epoch", "stream_evaluate", "RunError", "config_to_dict",
+                "config_from_dict", "normalised_config_dict"):
         from . import fit
 
         return getattr(fit, name)
@@ -327,10 +308,9 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "METRICS", "DoomData", "DoomSplit", "DoomTask", "DoomTrainConfig", "EpochMetrics",
-    "RunError", "check_data_matches", "config_from_dict", "config_to_dict", "doom_split",
-    "normalised_config_dict", "optimal_distances_fixed", "evaluate_params", "evaluate_sums",
-    "finish_epoch", "forward", "init_state", "load_doom_data", "make_train",
-    "num_params", "PAPER_HPARAMS", "per_maze_metrics", "evaluate_batched", "run_epoch",
+    "METRICS", "PAPER_HPARAMS", "DoomData", "DoomSplit", "DoomTask", "DoomTrainConfig",
+    "EpochMetrics", "check_data_matches", "doom_split", "evaluate_batched", "evaluate_params",
+    "evaluate_sums", "finish_epoch", "forward", "init_state", "load_doom_data", "make_train",
+    "num_params", "optimal_distances_fixed", "per_maze_metrics", "run_epoch",
     "selected_model_metrics", "train_epoch", "train_steps",
 ]
