@@ -81,15 +81,13 @@ def render(outcome, plan, tables):
                 curves.append((f"{rp.MODEL_NAMES[model]} {size}x{size} K={e['k']}",
                                rp.runs_curve(outcome, runs)))
         panels.append((rp.MECHANISM_NAMES[mechanism], curves))
-    fig = rp.curves_figure(panels, title=f"Validation %Opt per maze size ({outcome.preset} "
-                                         "preset)")
-    body = ("Test split, mean ± std over seeds; for the large mazes the K with the best "
-            "validation %Opt.\n\n" + rp.markdown_table(
-                ["mechanism", "model", "maze", "paper maze", "K", "F", "%Opt", "paper %Opt",
-                 "%Suc", "paper %Suc", "SPL x100"], lines))
-    text = rp.document("Table 7: varying maze size", outcome.preset, plan.note, body,
-                       ["curves.png"], outcome)
-    return rp.Rendered(text, cells, {"curves.png": fig})
+    return rp.rendered_with_curves(
+        outcome, plan, "Table 7: varying maze size",
+        "Test split, mean ± std over seeds; for the large mazes the K with the best "
+        "validation %Opt.",
+        ["mechanism", "model", "maze", "paper maze", "K", "F", "%Opt", "paper %Opt", "%Suc",
+         "paper %Suc", "SPL x100"], lines, cells, panels,
+        f"Validation %Opt per maze size ({outcome.preset} preset)")
 
 
 EXPERIMENT = rp.Experiment("2d-varying-maze-size", "Table 7: maze size", plan, render)

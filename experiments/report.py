@@ -123,6 +123,19 @@ def paper_cells_section(root: str, tables=None) -> str:
             "time, evaluation excluded.\n\n" + table)
 
 
+def write_report(out: str, presets=rp.PRESETS, path: str | None = None) -> str:
+    """Write ``path`` (default ``OUT/REPORT.md``): the report of every finished table of
+    ``presets`` in ``out``; says so in one line and returns the path."""
+    path = path or os.path.join(out, "REPORT.md")
+    results = [r for r in rp.collect_results(out) if r["preset"] in presets]
+    text = build_report(results, os.path.dirname(os.path.abspath(path)), out)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
+    print(f"wrote {path}: {len(results)} tables")
+    return path
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.report",
                                      description=__doc__.split("\n")[0])
@@ -138,15 +151,8 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    path = args.report or os.path.join(args.out, "REPORT.md")
-    results = [r for r in rp.collect_results(args.out) if r["preset"] in presets]
-    text = build_report(results, os.path.dirname(os.path.abspath(path)), args.out)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with atomic_open(path, "w") as handle:
-        handle.write(text)
-    print(f"wrote {path}: {len(results)} tables")
+    write_report(args.out, presets, args.report)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -69,18 +69,7 @@ def run_table(module: str, preset: str, out: str, data_dir: str, chunk, progress
     """One 2D table as ``python -m experiments.<module>`` runs it (its table printed); an
     exit status (2: bad input)."""
     experiment = importlib.import_module(f"experiments.{module}").EXPERIMENT
-    try:
-        result = rp.run_experiment(experiment, preset, out, data_dir, progress=progress,
-                                   chunk=rp.parse_chunk(str(chunk)))
-    except ValueError as err:  # ReproduceError, SweepSpecError, SweepError, DatasetError
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    out_dir = rp.result_dir(out, experiment.name, preset)
-    with open(os.path.join(out_dir, "table.md")) as handle:
-        print(handle.read())
-    print(f"wrote {out_dir}/ ({result['groups_run']} groups trained, "
-          f"{result['groups_skipped']} read back)")
-    return 0
+    return rp.run_and_show(experiment, preset, out, data_dir, progress=progress, chunk=chunk)
 
 
 def run_doom(preset: str, out: str, data_dir: str, progress: bool) -> int:
@@ -105,15 +94,8 @@ def run_doom(preset: str, out: str, data_dir: str, progress: bool) -> int:
 def write_report(out: str) -> None:
     """``OUT/REPORT.md`` of every finished table (:func:`experiments.report.build_report`)."""
     from experiments import report
-    from jgppn.fileio import atomic_open
 
-    path = os.path.join(out, "REPORT.md")
-    results = [r for r in rp.collect_results(out) if r["preset"] in rp.PRESETS]
-    text = report.build_report(results, os.path.dirname(os.path.abspath(path)), out)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with atomic_open(path, "w") as handle:
-        handle.write(text)
-    print(f"wrote {path}: {len(results)} tables")
+    report.write_report(out)
 
 
 def plan_steps(preset: str, out: str, data_dir: str, chunk, progress: bool, only, skip,

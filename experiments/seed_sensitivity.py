@@ -225,6 +225,28 @@ def main(argv=None) -> int:
     settings.update(models=args.models, mechanisms=args.mechanisms, lr=args.lr,
                     preset=args.preset)
 
+    models = [m.strip().lower() for m in args.models.split(",") if m.strip()]
+    mechanisms = [m.strip().lower() for m in args.mechanisms.split(",") if m.strip()]
+    try:
+        chunk = args.chunk if args.chunk in ("auto", "all") else int(args.chunk)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return run_study(settings, args.out, models, mechanisms, data=args.data,
+                     data_dir=args.data_dir, data_seed=args.data_seed, resume=args.resume,
+                     chunk=chunk, progress=not args.quiet)
+
+
+def run_study(settings: dict, out: str, models: list[str], mechanisms: list[str], *,
+              data: str | None = None, data_dir: str = "data", data_seed: int = 0,
+              resume: bool = False, chunk="auto", progress: bool = True) -> int:
+    """The study of ``settings`` (a preset's, with ``lr`` and ``preset``) into ``out``: for
+    each mechanism, model and K, all seeds as one vmapped group in
+    ``out/<model>-<mechanism>-k<K>-f<F>/``, then ``seed_sensitivity.json`` / ``.md`` and
+    ``curves.png``, the table printed; an exit status (2: bad input). ``data``: a dataset
+    file (``{mechanism}`` and ``{size}`` substituted) instead of building datasets from
+    ``data_seed`` into ``data_dir``; ``chunk``: ``auto``, ``all`` or an int."""
+    from jgppn.fileio import atomic_open, write_json
     from jgppn.models import PlannerConfig
     from jgppn.sweep import run_sweep, summarize
     from jgppn.sweep_spec import DataSpec, SweepSpec
@@ -232,11 +254,8 @@ def main(argv=None) -> int:
 
     tables = paper_tables()
     try:
-        models = [m.strip().lower() for m in args.models.split(",") if m.strip()]
-        mechanisms = [m.strip().lower() for m in args.mechanisms.split(",") if m.strip()]
         ks = [int(v) for v in str(settings["ks"]).split(",") if v.strip()]
         fs = _fs_choice(str(settings["fs"]), models)
-        chunk = args.chunk if args.chunk in ("auto", "all") else int(args.chunk)
         plan = []  # (spec, out dir): all validated before anything is compiled
         for mechanism in mechanisms:
             for model in models:
@@ -250,17 +269,16 @@ def main(argv=None) -> int:
                                          batch_size=settings["batch_size"],
                                          eval_batch_size=settings["eval_batch_size"]),
                         grid={"seed": list(range(settings["seeds"])),
-                              "learning_rate": [args.lr]},
-                        data=DataSpec(path=args.data, size=settings["size"],
+                              "learning_rate": [settings["lr"]]},
+                        data=DataSpec(path=data, size=settings["size"],
                                       train_size=settings["train_size"],
                                       valid_size=settings["valid_size"],
-                                      test_size=settings["test_size"], seed=args.data_seed,
-                                      dir=args.data_dir))
-                    plan.append((spec, os.path.join(args.out, f"{model}-{mechanism}-k{k}-f{f}")))
+                                      test_size=settings["test_size"], seed=data_seed,
+                                      dir=data_dir))
+                    plan.append((spec, os.path.join(out, f"{model}-{mechanism}-k{k}-f{f}")))
         entries = []
         for spec, out_dir in plan:
-            result = run_sweep(spec, out_dir, resume=args.resume, chunk=chunk,
-                               progress=not args.quiet)
+            result = run_sweep(spec, out_dir, resume=resume, chunk=chunk, progress=progress)
             (summary,) = summarize(result.rows)
             (history,) = result.histories.values()
             group = spec.groups()[0]
@@ -280,22 +298,19 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
 
-    from jgppn.fileio import atomic_open, write_json
-
-    os.makedirs(args.out, exist_ok=True)
-    write_json(os.path.join(args.out, "seed_sensitivity.json"),
+    os.makedirs(out, exist_ok=True)
+    write_json(os.path.join(out, "seed_sensitivity.json"),
                {"settings": settings, "entries": entries})
     text = markdown(entries, settings)
-    with atomic_open(os.path.join(args.out, "seed_sensitivity.md"), "w") as handle:
+    with atomic_open(os.path.join(out, "seed_sensitivity.md"), "w") as handle:
         handle.write(text)
-    png = os.path.join(args.out, "curves.png")
-    plot_curves(png, entries, f"Per-seed validation %Opt ({args.preset} preset, "
+    png = os.path.join(out, "curves.png")
+    plot_curves(png, entries, f"Per-seed validation %Opt ({settings['preset']} preset, "
                               f"{settings['train_size']} training mazes, "
                               f"{settings['size']}x{settings['size']})")
     print(text)
     print(f"wrote {png}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -65,14 +65,12 @@ def render(outcome, plan, tables):
                 rows = [r for r in outcome.rows if r["spec"] == e["spec"]]
                 curves.append((f"{rp.MODEL_NAMES[model]} N={n}", rp.runs_curve(outcome, rows)))
         panels.append((rp.MECHANISM_NAMES[mechanism], curves))
-    fig = rp.curves_figure(panels, title=f"Validation %Opt per training-set size "
-                                         f"({outcome.preset} preset)")
-    body = ("Test split, mean ± std over seeds.\n\n" + rp.markdown_table(
-        ["mechanism", "model", "N", "paper N", "%Opt", "paper %Opt", "%Suc", "paper %Suc",
-         "SPL x100"], lines))
-    text = rp.document("Table 4: varying dataset size", outcome.preset, plan.note, body,
-                       ["curves.png"], outcome)
-    return rp.Rendered(text, cells, {"curves.png": fig})
+    header = ["mechanism", "model", "N", "paper N", "%Opt", "paper %Opt", "%Suc", "paper %Suc",
+              "SPL x100"]
+    figure_title = f"Validation %Opt per training-set size ({outcome.preset} preset)"
+    return rp.rendered_with_curves(outcome, plan, "Table 4: varying dataset size",
+                                   "Test split, mean ± std over seeds.", header, lines, cells,
+                                   panels, figure_title)
 
 
 EXPERIMENT = rp.Experiment("2d-varying-train-size", "Table 4: dataset size", plan, render)

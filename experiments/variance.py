@@ -89,62 +89,8 @@ def run_seeds(settings: dict, out_dir: str, data_dir: str, chunk, progress: bool
     """:mod:`experiments.seed_sensitivity`'s runs and files for ``settings`` (its layout):
     for each model and K, all seeds as one vmapped group under ``out_dir`` (resumed), then
     ``seed_sensitivity.json`` / ``.md`` and ``curves.png``; an exit status."""
-    from jgppn.fileio import atomic_open, write_json
-    from jgppn.sweep import run_sweep, summarize
-    from jgppn.sweep_spec import SweepSpec
-
-    tables = ss.paper_tables()
-    try:
-        ks = [int(v) for v in str(settings["ks"]).split(",") if v.strip()]
-        fs = ss._fs_choice(str(settings["fs"]), list(MODELS))
-        plan = []  # (spec, run directory): all validated before anything is compiled
-        for model in MODELS:
-            for k in ks:
-                f = fs.get(model) or ss.best_f(tables, model, k, MECHANISM)
-                spec = SweepSpec.from_dict(dict(  # the flat spec keys
-                    name=f"seeds-{model}-{MECHANISM}-k{k}", models=[model],
-                    mechanisms=[MECHANISM], sizes=[settings["size"]], ks=[k], fs=[f],
-                    l_hs=[settings["l_h"]], l_qs=[settings["l_q"]], seeds=settings["seeds"],
-                    learning_rates=[settings["lr"]], epochs=settings["epochs"],
-                    batch_size=settings["batch_size"],
-                    eval_batch_size=settings["eval_batch_size"], data=None,
-                    train_size=settings["train_size"], valid_size=settings["valid_size"],
-                    test_size=settings["test_size"], data_seed=0, data_dir=data_dir))
-                plan.append((spec, os.path.join(out_dir, f"{model}-{MECHANISM}-k{k}-f{f}")))
-        entries = []
-        for spec, run_dir in plan:
-            result = run_sweep(spec, run_dir, resume=True, chunk=chunk, progress=progress)
-            (summary,) = summarize(result.rows)
-            (history,) = result.histories.values()
-            group = spec.groups()[0]
-            entries.append({
-                "model": group.model, "mechanism": group.mechanism, "k": group.k,
-                "f": group.f, "seeds": summary["seeds"], "num_diverged": summary["num_diverged"],
-                "final_train_opt": summary["final_train_opt"],
-                "final_val_opt": summary["final_val_opt"], "test_opt": summary["test_opt"],
-                "best_val_opt": summary["best_val_opt"],
-                "val_opt_curves": history["val_opt"].tolist(),
-                "train_opt_curves": history["train_opt"].tolist(),
-                "paper": {**ss.paper_variance(tables, group.model, group.k, group.mechanism),
-                          "seven_run_test": ss.paper_seven_runs(tables, group.model,
-                                                                group.mechanism)},
-                "dir": run_dir})
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    os.makedirs(out_dir, exist_ok=True)
-    write_json(os.path.join(out_dir, "seed_sensitivity.json"),
-               {"settings": settings, "entries": entries})
-    text = ss.markdown(entries, settings)
-    with atomic_open(os.path.join(out_dir, "seed_sensitivity.md"), "w") as handle:
-        handle.write(text)
-    png = os.path.join(out_dir, "curves.png")
-    ss.plot_curves(png, entries, f"Per-seed validation %Opt ({settings['preset']} preset, "
-                                 f"{settings['train_size']} training mazes, "
-                                 f"{settings['size']}x{settings['size']})")
-    print(text)
-    print(f"wrote {png}")
-    return 0
+    return ss.run_study(settings, out_dir, list(MODELS), [MECHANISM], data_dir=data_dir,
+                        resume=True, chunk=chunk, progress=progress)
 
 
 def write_common(out_dir: str, preset: str, tag: str, seeds: int | None) -> int:

@@ -56,8 +56,18 @@ def best_per_render(title: str, table: str, varied: str, other: str):
     return render
 
 
-EXPERIMENT = rp.Experiment("2d-varying-f", "Table 1: varying F", rp.kf_plan, best_per_render(
-    "Table 1: varying F (best K per F)", "table:2d-varying-f", "f", "k"))
+def best_per_experiment(varied: str) -> rp.Experiment:
+    """Table 1 (``varied="f"``: each F at its best K) or Table 2 (``"k"``: each K at its best
+    F), both read from the shared K x F sweep."""
+    other = "k" if varied == "f" else "f"
+    number, name, best = 1 if varied == "f" else 2, varied.upper(), other.upper()
+    render = best_per_render(f"Table {number}: varying {name} (best {best} per {name})",
+                             f"table:2d-varying-{varied}", varied, other)
+    return rp.Experiment(f"2d-varying-{varied}", f"Table {number}: varying {name}", rp.kf_plan,
+                         render)
+
+
+EXPERIMENT = best_per_experiment("f")
 
 
 def main(argv=None) -> int:

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import sys
 
-from experiments.varying_f import best_per_render
+from experiments.varying_f import best_per_experiment
 from jgppn import reproduce as rp
 
-EXPERIMENT = rp.Experiment("2d-varying-k", "Table 2: varying K", rp.kf_plan, best_per_render(
-    "Table 2: varying K (best F per K)", "table:2d-varying-k", "k", "f"))
+EXPERIMENT = best_per_experiment("k")
 
 
 def main(argv=None) -> int:

@@ -380,17 +380,23 @@ def _convert_command(args) -> int:
     return 0
 
 
+def add_build_flags(parser, train: int = 25000, valid: int = 5000, test: int = 5000) -> None:
+    """The flags of a dataset ``build`` command (``python -m jgppn.data build``, ``python -m
+    jgppn.doom build``): ``--mechanism``, ``--size``, the split sizes and ``--seed``."""
+    parser.add_argument("--mechanism", default="news", choices=["news", "moore", "diffdrive"])
+    parser.add_argument("--size", type=int, default=15)
+    parser.add_argument("--train", type=int, default=train)
+    parser.add_argument("--valid", type=int, default=valid)
+    parser.add_argument("--test", type=int, default=test)
+    parser.add_argument("--seed", type=int, default=0)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m jgppn.data", description=__doc__.split(
         "\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
     build = commands.add_parser("build", help="generate a dataset with labels")
-    build.add_argument("--mechanism", default="news", choices=["news", "moore", "diffdrive"])
-    build.add_argument("--size", type=int, default=15)
-    build.add_argument("--train", type=int, default=25000)
-    build.add_argument("--valid", type=int, default=5000)
-    build.add_argument("--test", type=int, default=5000)
-    build.add_argument("--seed", type=int, default=0)
+    add_build_flags(build)
     build.add_argument("--decimation", type=float, nargs=2, default=(0.0, 1.0),
                        metavar=("LOW", "HIGH"), help="d ~ U(LOW, HIGH) per maze")
     build.add_argument("--layout", default="jgppn", choices=["jgppn", "original"])

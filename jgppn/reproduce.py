@@ -15,7 +15,9 @@ The pipeline every ``experiments.<table>`` module runs (:func:`run_experiment`):
 4. **write** (atomically) ``OUT/<name>/<preset>/``: ``result.json`` (preset, note, raw rows,
    cells), ``table.md`` and the PNGs; :func:`collect_results` reads them back for the report.
 
-Only pure helpers and frozen dataclasses; nothing global is mutated.
+Only pure helpers and frozen dataclasses; nothing global is mutated. The aggregation,
+markdown and figure helpers of step 3 live in :mod:`jgppn.reproduce_tables` (their names
+import from here too).
 """
 
 from __future__ import annotations
@@ -25,13 +27,29 @@ import hashlib
 import json
 import os
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from jgppn.fileio import atomic_open, read_json, write_json
+from jgppn.reproduce_tables import (  # noqa: F401  (the tables' names import from here too)
+    aggregate,
+    curves_figure,
+    document,
+    fmt,
+    fmt_stat,
+    history_of,
+    markdown_table,
+    mean_std,
+    pair,
+    pm,
+    pyplot,
+    runs_curve,
+    select_best,
+    top_n_curve,
+)
 from jgppn.sweep_spec import SweepSpec
 
 PRESETS = ("smoke", "cpu", "paper")
@@ -247,158 +265,15 @@ def run_plan(plan: Plan, preset: str, sweep_root: str, data_dir: str = "data",
     return Outcome(preset, tuple(rows), histories, ran, skipped)
 
 
-# ----------------------------------------------------------------------------- aggregation
-
-def mean_std(values: Iterable[float]) -> dict:
-    """Mean and sample std (None for fewer than two values) of the finite ``values``."""
-    array = np.asarray([v for v in values if v is not None and np.isfinite(v)], np.float64)
-    if array.size == 0:
-        return {"mean": None, "std": None, "n": 0}
-    std = float(array.std(ddof=1)) if array.size > 1 else None
-    return {"mean": float(array.mean()), "std": std, "n": int(array.size)}
-
-
-def aggregate(rows: Iterable[dict], keys: Sequence[str],
-              metrics: Sequence[str] = ("test_opt", "test_suc", "best_val_opt", "test_spl"),
-              ) -> list[dict]:
-    """One entry per distinct ``keys`` value: each metric's mean ± std over the runs that did
-    not diverge (as percentages), run and divergence counts. Order of first appearance.
-
-    A run without a metric (rows cached before SPL existed have no ``test_spl``) is left out
-    of that metric's statistics; with none, its mean is None and its cells print ``--``."""
-    groups: dict[tuple, list[dict]] = {}
-    for row in rows:
-        groups.setdefault(tuple(row[k] for k in keys), []).append(row)
-    out = []
-    for key, members in groups.items():
-        ok = [r for r in members if not r["diverged"]]
-        entry = dict(zip(keys, key, strict=True))
-        entry.update(runs=len(members), diverged=len(members) - len(ok))
-        for name in metrics:
-            stat = mean_std(100.0 * r[name] for r in ok if r.get(name) is not None)
-            entry[name] = stat
-        out.append(entry)
-    return out
-
-
-def select_best(entries: Iterable[dict], by: Sequence[str],
-                score: str = "best_val_opt") -> list[dict]:
-    """Per distinct ``by`` value, the entry with the highest mean ``score`` (validation: the
-    test split never selects). Entries with no score (all diverged) lose to any other."""
-    best: dict[tuple, dict] = {}
-    for e in entries:
-        key = tuple(e[k] for k in by)
-        value = e[score]["mean"]
-        held = best.get(key)
-        if held is None or (value is not None and (held[score]["mean"] is None
-                                                   or value > held[score]["mean"])):
-            best[key] = e
-    return list(best.values())
-
-
-def top_n_curve(values: Iterable[float | None]) -> list[float]:
-    """Figure 2's curve: the mean of the ``n`` best values for n = 1, 2, ... (None dropped)."""
-    ranked = sorted((float(v) for v in values if v is not None), reverse=True)
-    return (np.cumsum(ranked) / np.arange(1, len(ranked) + 1)).tolist() if ranked else []
-
-
-# ----------------------------------------------------------------------------- markdown
-
-def fmt(value: float | None, digits: int = 1) -> str:
-    """A percentage cell: ``--`` for None (diverged or missing)."""
-    return "--" if value is None else f"{value:.{digits}f}"
-
-
-def fmt_stat(stat: Mapping, digits: int = 1) -> str:
-    """``mean ± std`` (just the mean for one run, ``--`` for none)."""
-    if stat is None or stat["mean"] is None:
-        return "--"
-    text = f"{stat['mean']:.{digits}f}"
-    return text if stat.get("std") is None else f"{text} ± {stat['std']:.{digits}f}"
-
-
-def pair(ours: str, paper: float | None) -> str:
-    """``ours (paper)`` for one cell of a grid table."""
-    return f"{ours} ({fmt(paper)})"
-
-
-def markdown_table(header: Sequence[str], rows: Iterable[Sequence]) -> str:
-    """A GitHub markdown table."""
-    lines = ["| " + " | ".join(str(h) for h in header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
-
-
-def document(title: str, preset: str, note: str, body: str, figures: Iterable[str] = (),
-             outcome: Outcome | None = None) -> str:
-    """The markdown file of one table: title, preset and its scale, body, figure links."""
-    lines = [f"# {title}", "", f"**Preset: `{preset}`.** {note}", ""]
-    if outcome is not None:
-        lines += [f"Runs: {len(outcome.rows)} ({outcome.groups_run} groups trained now, "
-                  f"{outcome.groups_skipped} read back from the cache).", ""]
-    lines += [body.rstrip(), ""]
-    lines += [f"![{name}]({name})" for name in figures]
-    return "\n".join(lines).rstrip() + "\n"
-
-
-# ----------------------------------------------------------------------------- figures
-
-def pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def curves_figure(panels: Sequence[tuple[str, Sequence[tuple[str, np.ndarray]]]],
-                  ylabel: str = "validation %Opt", title: str | None = None, columns: int = 3):
-    """Learning curves, one panel per ``(title, [(label, curve [runs, epochs]), ...])``; a
-    line per label (the mean over runs, a band of ±1 std when there are several)."""
-    plt = pyplot()
-    from matplotlib.ticker import MaxNLocator
-
-    columns = max(1, min(columns, len(panels)))
-    rows = -(-len(panels) // columns) if panels else 1
-    fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows),
-                             squeeze=False, sharey=True)
-    for ax, (panel_title, lines) in zip(axes.ravel(), panels, strict=False):
-        for label, curve in lines:
-            curve = 100.0 * np.atleast_2d(np.asarray(curve, float))
-            epochs = np.arange(1, curve.shape[1] + 1)
-            mean = np.nanmean(curve, axis=0)
-            (line,) = ax.plot(epochs, mean, marker="o" if len(epochs) < 4 else None,
-                              ms=3, lw=1.4, label=label)
-            if len(curve) > 1:
-                std = np.nanstd(curve, axis=0)
-                ax.fill_between(epochs, mean - std, mean + std, color=line.get_color(),
-                                alpha=0.15)
-        ax.set_title(panel_title, fontsize=9)
-        ax.set_xlabel("epoch")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    for ax in axes[:, 0]:
-        ax.set_ylabel(ylabel)
-    for ax in axes.ravel()[len(panels):]:
-        ax.set_visible(False)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-def history_of(outcome: Outcome, row: dict) -> Mapping[str, np.ndarray]:
-    """The per-group curves (metric -> [runs, epochs]) of the group of ``row``."""
-    return outcome.histories[f"{row['spec']}/{row['group']}"]
-
-
-def runs_curve(outcome: Outcome, rows: Iterable[dict], metric: str = "val_opt") -> np.ndarray:
-    """The ``metric`` curves [runs, epochs] of ``rows`` (they share one group's history)."""
-    rows = list(rows)
-    history = history_of(outcome, rows[0])
-    return np.asarray([history[metric][r["run"]] for r in rows])
+def rendered_with_curves(outcome: Outcome, plan: Plan, title: str, intro: str,
+                         header: Sequence[str], lines: Sequence[Sequence], cells: list,
+                         panels: Sequence, figure_title: str) -> Rendered:
+    """A table's :class:`Rendered`: ``intro``, then the table of ``header`` and ``lines``,
+    and ``curves.png`` of the learning-curve ``panels`` (:func:`curves_figure`)."""
+    fig = curves_figure(panels, title=figure_title)
+    body = intro + "\n\n" + markdown_table(header, lines)
+    text = document(title, outcome.preset, plan.note, body, ["curves.png"], outcome)
+    return Rendered(text, cells, {"curves.png": fig})
 
 
 # ----------------------------------------------------------------------------- files
@@ -487,25 +362,32 @@ def parse_chunk(text: str):
     return value
 
 
-def cli(experiment: Experiment, argv=None, doc: str | None = None) -> int:
-    """``python -m experiments.<name>``: run one table at ``--preset``; errors in one line."""
-    parser = parser_for(f"python -m experiments.{experiment.name.replace('-', '_')}",
-                        (doc or experiment.title).split("\n")[0])
-    args = parser.parse_args(argv)
+def run_and_show(experiment: Experiment, preset: str, out_root: str = "results",
+                 data_dir: str = "data", progress: bool = True, chunk="auto") -> int:
+    """Run one table as its command does: its markdown printed, then where it was written;
+    an exit status (2, the error in one line: bad input)."""
     try:
-        check_preset(args.preset)
-        result = run_experiment(experiment, args.preset, args.out, args.data_dir,
-                                progress=not args.quiet, chunk=parse_chunk(args.chunk))
+        check_preset(preset)
+        result = run_experiment(experiment, preset, out_root, data_dir, progress=progress,
+                                chunk=parse_chunk(str(chunk)))
     except ValueError as err:  # ReproduceError, SweepSpecError, SweepError, DatasetError
         print(f"error: {err}", file=sys.stderr)
         return 2
-    out_dir = result_dir(args.out, experiment.name, args.preset)
+    out_dir = result_dir(out_root, experiment.name, preset)
     with open(os.path.join(out_dir, "table.md")) as handle:
         print(handle.read())
     print(f"wrote {out_dir}/ ({result['groups_run']} groups trained, "
           f"{result['groups_skipped']} read back)")
     return 0
 
+
+def cli(experiment: Experiment, argv=None, doc: str | None = None) -> int:
+    """``python -m experiments.<name>``: run one table at ``--preset``; errors in one line."""
+    parser = parser_for(f"python -m experiments.{experiment.name.replace('-', '_')}",
+                        (doc or experiment.title).split("\n")[0])
+    args = parser.parse_args(argv)
+    return run_and_show(experiment, args.preset, args.out, args.data_dir,
+                        progress=not args.quiet, chunk=args.chunk)
 
 
 # ----------------------------------------------------------------------------- shared plans
@@ -555,8 +437,3 @@ def best_plan(preset: str, tables: Mapping, note: str = "", models=("vin", "gppn
                 {"mechanisms": list(scale.mechanisms), "size": scale.size,
                  "train_size": scale.train_size, "epochs": scale.epochs,
                  "models": list(models)})
-
-
-def pm(mean: float | None, std: float | None, digits: int = 1) -> str:
-    """``mean ± std`` of two numbers (``--`` without a mean)."""
-    return fmt_stat({"mean": mean, "std": std}, digits)

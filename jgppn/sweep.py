@@ -58,21 +58,22 @@ Alternatives, and what they would cost:
 per-run lists), ``checkpoints/`` (orbax, stacked state) and ``result.json`` (rows and
 curves, written when the group is done); ``results.jsonl`` (a row per run),
 ``summary.json`` and ``summary.md`` (one row per configuration).
+
+The run-axis programs and their placement live in :mod:`jgppn.sweep_programs`, the summary
+in :mod:`jgppn.sweep_summary`; their names import from here too.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Mapping
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
+from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from jgppn import checkpoint
@@ -80,30 +81,38 @@ from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, write_json
 from jgppn.progress import BatchProgress
 from jgppn.run import restore_or_reset
+from jgppn.sweep_programs import (  # noqa: F401  (Programs, padded_count, sweep_train: re-exported)
+    AXIS,
+    Programs,
+    epoch_program,
+    global_arrays,
+    is_main,
+    pad_index,
+    padded_count,
+    programs,
+    resolve_chunk,
+    run_blocks,
+    run_mesh,
+    stack_hparams,
+    sweep_train,
+    sync,
+    to_host,
+)
 from jgppn.sweep_spec import Group, SweepSpec, SweepSpecError, run_hparams
+from jgppn.sweep_summary import (  # noqa: F401  (CONFIG_KEYS, SUMMARY_METRICS: re-exported)
+    CONFIG_KEYS,
+    REACH_KEYS,
+    SUMMARY_METRICS,
+    summarize,
+    summary_markdown,
+)
 from jgppn.training import (
-    THRESHOLDS,
-    HParams,
-    TrainConfig,
-    TrainData,
     check_data_matches,
-    check_hparams,
     epochs_to_reach,
-    init_state,
     num_params,
     prepare_data,
-    run_epoch,
-    selected_model_metrics,
-    train_run,
 )
 
-AXIS = "runs"
-# Per-run outputs that the summary averages over seeds.
-SUMMARY_METRICS = ("best_val_opt", "best_val_suc", "test_opt", "test_suc", "final_train_opt",
-                   "final_val_opt", "best_epoch", "best_val_spl", "test_spl")
-REACH_KEYS = tuple(f"epochs_to_{int(t * 100)}" for t in THRESHOLDS)
-CONFIG_KEYS = ("model", "mechanism", "size", "k", "f", "l_h", "l_q", "learning_rate",
-               "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
 EPOCH_METRICS = ("train_loss", "train_opt", "train_suc", "train_spl", "val_loss", "val_opt",
                  "val_suc", "val_spl", "diverged")
 # Per-epoch metrics added after sweeps were run: history rows written before them lack them
@@ -113,168 +122,6 @@ LATER_EPOCH_METRICS = ("train_spl", "val_spl")
 
 class SweepError(ValueError):
     """A sweep directory that cannot be used as asked; the message says why."""
-
-
-# ----------------------------------------------------------------------------- placement
-
-def run_mesh(devices=None) -> Mesh:
-    """A 1-D mesh named ``"runs"`` over ``devices`` (default: all devices of all processes)."""
-    devices = jax.devices() if devices is None else list(devices)
-    return Mesh(np.array(devices), (AXIS,))
-
-
-def resolve_chunk(chunk, mesh: Mesh) -> int | None:
-    """``chunk`` with ``"auto"`` resolved: vmap everything off CPU, one run at a time on CPU."""
-    if chunk == "auto":
-        return 1 if mesh.devices.flat[0].platform == "cpu" else None
-    if chunk is None or chunk == "all":
-        return None
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk must be 'auto', 'all', None or an integer >= 1, got {chunk!r}")
-    return chunk
-
-
-def padded_count(num_runs: int, mesh: Mesh) -> int:
-    """``num_runs`` rounded up to a multiple of the mesh's device count."""
-    return math.ceil(num_runs / mesh.size) * mesh.size
-
-
-def _pad_index(num_runs: int, mesh: Mesh) -> np.ndarray:
-    return np.array(list(range(num_runs)) + [0] * (padded_count(num_runs, mesh) - num_runs))
-
-
-def global_arrays(tree, mesh: Mesh, spec: P):
-    """Host arrays (the same on every process) as global arrays sharded by ``spec``."""
-    sharding = NamedSharding(mesh, spec)
-
-    def put(x):
-        x = np.asarray(x)
-        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-    return jax.tree.map(put, tree)
-
-
-def to_host(tree):
-    """Numpy copies of (possibly multi-process) global arrays, whole on every process."""
-
-    def one(x):
-        if not isinstance(x, jax.Array) or x.is_fully_addressable:
-            return np.asarray(x)
-        from jax.experimental import multihost_utils  # gathers the other processes' shards
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-
-    return jax.tree.map(one, tree)
-
-
-def _sync(name: str) -> None:
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        multihost_utils.sync_global_devices(name)
-
-
-def _is_main() -> bool:
-    return jax.process_index() == 0
-
-
-# ----------------------------------------------------------------------------- programs
-
-def _over_runs(fn: Callable, chunk: int | None) -> Callable:
-    """``fn(*run_args, data)`` for one run -> the same over a leading run axis of run_args."""
-
-    def local(run_args, data):
-        one = lambda args: fn(*args, data)  # noqa: E731
-        n = jax.tree.leaves(run_args)[0].shape[0]
-        if chunk is None or chunk >= n:
-            return jax.vmap(one)(run_args)
-        return jax.lax.map(one, run_args, batch_size=None if chunk == 1 else chunk)
-
-    return local
-
-
-def _sharded(fn: Callable, mesh: Mesh, chunk: int | None) -> Callable:
-    """Jit of ``fn`` mapped over runs, the run axis sharded over ``mesh``, data replicated."""
-    mapped = jax.shard_map(_over_runs(fn, chunk), mesh=mesh, in_specs=(P(AXIS), P()),
-                           out_specs=P(AXIS), check_vma=False)
-    return jax.jit(mapped)
-
-
-def _train_one(config: TrainConfig, seed, hparams: HParams, data: TrainData):
-    """One whole run, as :func:`jgppn.training.make_train`'s ``train`` computes it."""
-    return train_run(config, jax.random.key(seed), hparams, data)
-
-
-@dataclasses.dataclass(frozen=True)
-class Programs:
-    """The compiled-on-first-use programs of one group configuration."""
-
-    init: Callable  # ((seeds, hparams), data) -> stacked TrainState
-    epoch: Callable  # ((state, hparams), data) -> (state, EpochMetrics)
-    final: Callable  # ((state, hparams), data) -> dict of selected-model metrics
-    train: Callable  # ((seeds, hparams), data) -> (state, history)
-
-
-@functools.lru_cache(maxsize=32)
-def programs(config: TrainConfig, mesh: Mesh, chunk: int | None) -> Programs:
-    """The run-axis programs of ``config`` on ``mesh`` (cached: one compile per shape)."""
-    return Programs(
-        init=_sharded(lambda seed, hp, data: init_state(config, jax.random.key(seed), hp,
-                                                        data.train), mesh, chunk),
-        epoch=_sharded(lambda state, hp, data: run_epoch(config, state, hp, data), mesh, chunk),
-        final=_sharded(lambda state, hp, data: selected_model_metrics(config, state, data),
-                       mesh, chunk),
-        train=_sharded(functools.partial(_train_one, config), mesh, chunk))
-
-
-@functools.lru_cache(maxsize=32)
-def epoch_program(config: TrainConfig, mesh: Mesh, chunk: int | None,
-                  on_batches: Callable | None = None) -> Callable:
-    """:attr:`Programs.epoch` whose scan over batches calls ``on_batches(done)`` (see
-    :func:`jgppn.training.scan_batches`: once per report point, device and block of runs,
-    :func:`run_blocks`); ``None`` is ``programs(config, mesh, chunk).epoch`` itself."""
-    if on_batches is None:
-        return programs(config, mesh, chunk).epoch
-    return _sharded(lambda state, hp, data: run_epoch(config, state, hp, data, on_batches),
-                    mesh, chunk)
-
-
-def run_blocks(padded_runs: int, mesh: Mesh, chunk: int | None) -> int:
-    """How many blocks of runs each device trains one after another (``chunk`` runs at a time
-    by ``lax.map``, the last block the remainder; 1 when it vmaps them all)."""
-    local = padded_runs // mesh.size
-    return 1 if chunk is None or chunk >= local else math.ceil(local / chunk)
-
-
-def stack_hparams(hparams: HParams | list, num_runs: int) -> HParams:
-    """HParams of float32 arrays [num_runs]: from stacked arrays, scalars, or a list."""
-    if isinstance(hparams, list | tuple) and not isinstance(hparams, HParams):
-        hparams = HParams(*(np.array(v, np.float32) for v in zip(*hparams, strict=True)))
-    out = HParams(*(np.broadcast_to(np.asarray(v, np.float32), (num_runs,)).copy()
-                    for v in hparams))
-    check_hparams(out)
-    return out
-
-
-def sweep_train(config: TrainConfig, data: TrainData, seeds, hparams: HParams | None = None,
-                devices=None, chunk="auto"):
-    """Train ``len(seeds)`` runs at once: ``(state, history)`` with a leading run axis.
-
-    ``hparams`` fields are scalars (shared) or arrays [runs]. Run ``i`` equals
-    ``make_train(config, data)(jax.random.key(seeds[i]), hparams_i)`` to float tolerance.
-    The run axis is sharded over ``devices`` (default all); see the module doc for
-    ``chunk``. One pure program: nothing is written.
-    """
-    seeds = np.asarray(seeds, np.int32).reshape(-1)
-    mesh = run_mesh(devices)
-    hp = stack_hparams(HParams() if hparams is None else hparams, len(seeds))
-    index = _pad_index(len(seeds), mesh)
-    progs = programs(config, mesh, resolve_chunk(chunk, mesh))
-    run_args = global_arrays((seeds[index], jax.tree.map(lambda v: v[index], hp)), mesh, P(AXIS))
-    out = progs.train(run_args, global_arrays(to_host(data), mesh, P()))
-    if jax.process_count() > 1:
-        out = to_host(out)
-    return jax.tree.map(lambda x: x[: len(seeds)], out)
 
 
 # ----------------------------------------------------------------------------- datasets
@@ -300,75 +147,10 @@ def load_or_build_dataset(spec: SweepSpec, mechanism: str, size: int,
         return load_dataset(path, mechanism=mechanism, size=size)
     dataset = build_dataset(spec.data.seed, mechanism, size, spec.data.train_size,
                             spec.data.valid_size, spec.data.test_size,
-                            progress=progress and _is_main())
-    if _is_main():
+                            progress=progress and is_main())
+    if is_main():
         save_dataset(dataset, path)
     return dataset
-
-
-# ----------------------------------------------------------------------------- summaries
-
-def _stats(values: list[float]) -> dict:
-    if not values:
-        return {"mean": None, "std": None, "n": 0}
-    array = np.asarray(values, np.float64)
-    std = float(array.std(ddof=1)) if len(array) > 1 else None
-    return {"mean": float(array.mean()), "std": std, "n": len(array)}
-
-
-def summarize(rows: list[dict]) -> list[dict]:
-    """One entry per configuration (every key of ``CONFIG_KEYS``): mean and sample std
-    (ddof=1; None for one seed) over its seeds of each ``SUMMARY_METRICS`` value, computed
-    over the runs that did not diverge (and that have it: rows written before SPL existed
-    have no ``test_spl``), and for each %Opt threshold the mean epoch over the runs that
-    reached it (with how many did)."""
-    configs: dict[tuple, list[dict]] = {}
-    for row in rows:
-        configs.setdefault(tuple(row[k] for k in CONFIG_KEYS), []).append(row)
-    out = []
-    for key, members in configs.items():
-        ok = [r for r in members if not r["diverged"]]
-        entry = dict(zip(CONFIG_KEYS, key, strict=True))
-        entry.update(seeds=[r["seed"] for r in members], num_runs=len(members),
-                     num_diverged=len(members) - len(ok))
-        for name in SUMMARY_METRICS:
-            entry[name] = _stats([r[name] for r in ok if r.get(name) is not None])
-        for name in REACH_KEYS:
-            reached = [r[name] for r in ok if r[name] > 0]
-            entry[name] = {**_stats(reached), "reached": len(reached)}
-        out.append(entry)
-    return out
-
-
-def _pm(stat: dict, scale: float = 100.0, digits: int = 1) -> str:
-    if stat["mean"] is None:
-        return "--"
-    text = f"{stat['mean'] * scale:.{digits}f}"
-    return text if stat["std"] is None else f"{text} ± {stat['std'] * scale:.{digits}f}"
-
-
-def summary_markdown(summary: list[dict], title: str = "Sweep summary") -> str:
-    """The summary as a markdown table (percentages; mean ± sample std over seeds)."""
-    varied = [k for k in ("learning_rate", "max_grad_norm", "rmsprop_decay", "rmsprop_eps")
-              if len({e[k] for e in summary}) > 1 or k == "learning_rate"]
-    head = ["model", "mech", "size", "K", "F", "l_h", "l_q", *varied, "seeds", "diverged",
-            "val %Opt (best)", "test %Opt", "test %Suc", "test SPL", "final train %Opt",
-            "final val %Opt", "best epoch", "epochs to 90%", "epochs to 95%"]
-    lines = [f"# {title}", "", "Mean ± sample std over seeds (runs that did not diverge); "
-             "'epochs to' averages the runs that reached it (reached/ok runs).", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for e in summary:
-        ok = e["num_runs"] - e["num_diverged"]
-        reach = [f"{_pm(e[k], 1.0)} ({e[k]['reached']}/{ok})" for k in
-                 ("epochs_to_90", "epochs_to_95")]
-        cells = [e["model"], e["mechanism"], e["size"], e["k"], e["f"], e["l_h"],
-                 e["l_q"] if e["model"] != "gppn" else "-", *(f"{e[k]:g}" for k in varied),
-                 e["num_runs"], e["num_diverged"], _pm(e["best_val_opt"]), _pm(e["test_opt"]),
-                 _pm(e["test_suc"]), _pm(e["test_spl"]), _pm(e["final_train_opt"]),
-                 _pm(e["final_val_opt"]),
-                 _pm(e["best_epoch"], 1.0), *reach]
-        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
-    return "\n".join(lines) + "\n"
 
 
 # ----------------------------------------------------------------------------- the driver
@@ -423,15 +205,15 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, resume: bool = False,
     mesh = run_mesh(devices)
     chunk = resolve_chunk(chunk, mesh)
     _check_spec_file(out_dir, spec, resume)
-    _sync("jgppn-sweep-spec-checked")
-    if _is_main():
+    sync("jgppn-sweep-spec-checked")
+    if is_main():
         os.makedirs(out_dir, exist_ok=True)
         write_json(os.path.join(out_dir, "spec.json"), spec.to_dict())
 
     groups = spec.groups()
     from jgppn.progress import bar as progress_bar
 
-    show = progress and _is_main()
+    show = progress and is_main()
     bar = progress_bar(len(groups), unit="group", desc=spec.name, disable=not show)
     rows, histories, ran, skipped = [], {}, [], []
     loaded_key, data = None, None
@@ -458,13 +240,13 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, resume: bool = False,
     bar.close()
 
     summary = summarize(rows)
-    if _is_main():
+    if is_main():
         with atomic_open(os.path.join(out_dir, "results.jsonl"), "w") as handle:
             handle.writelines(json.dumps(r) + "\n" for r in rows)
         write_json(os.path.join(out_dir, "summary.json"), summary)
         with atomic_open(os.path.join(out_dir, "summary.md"), "w") as handle:
             handle.write(summary_markdown(summary, f"Sweep {spec.name}"))
-    _sync("jgppn-sweep-done")
+    sync("jgppn-sweep-done")
     return SweepResult(rows, summary, histories, ran, skipped)
 
 
@@ -535,7 +317,7 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
     config = spec.train_config(group)
     runs = spec.runs()
     num = len(runs)
-    index = _pad_index(num, mesh)
+    index = pad_index(num, mesh)
     seeds = np.array([r["seed"] for r in runs], np.int32)[index]
     hp = stack_hparams([run_hparams(runs[i]) for i in index], len(index))
     progs = programs(config, mesh, chunk)
@@ -553,13 +335,13 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
             raise SweepError(f"{gdir}: checkpointed with {before['padded_runs']} padded runs "
                              f"on {before.get('devices')} devices; now {len(index)} on "
                              f"{mesh.size}: resume a group on the same number of devices")
-    if _is_main():
+    if is_main():
         os.makedirs(gdir, exist_ok=True)
     # A group with a checkpoint always continues (the spec was checked by run_sweep).
     state, rows = restore_or_reset(mgr, state, history_path, resume=True,
                                    epoch_of=lambda s: int(to_host(s.epoch)[0]),
-                                   keep_sharding=True, write=_is_main())
-    if _is_main():
+                                   keep_sharding=True, write=is_main())
+    if is_main():
         write_json(group_path, {"group": group.as_dict(), "runs": runs, "devices": mesh.size,
                                 "padded_runs": len(index)})
 
@@ -590,7 +372,7 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
             if batches is not None:
                 batches.close()
         row = _metrics_row(epoch + 1, metrics, num, time.perf_counter() - tic, mazes)
-        if _is_main():
+        if is_main():
             append_jsonl(history_path, row)
         checkpoint.save(mgr, epoch + 1, state)
         rows.append(row)
@@ -631,7 +413,8 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
               "padded_runs": len(index), "chunk": chunk,
               "train_mazes_per_second": (mazes * num * len(walls) / sum(walls)
                                          if walls else None)}
-    if _is_main():
+    if is_main():
         write_json(os.path.join(gdir, "result.json"), result)
-    _sync(f"jgppn-sweep-group-{group.name}")
+    sync(f"jgppn-sweep-group-{group.name}")
     return result
+

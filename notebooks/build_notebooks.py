@@ -31,17 +31,24 @@ def setup(*imports: str) -> str:
 SCALE_NOTE = ("The scale is set by the environment variable `JGPPN_NOTEBOOK_SCALE`: `tiny` "
               "(seconds, what CI runs), `small` (default, a few CPU minutes) or `full` (the "
               "paper's setting, for an accelerator).")
+LOAD_NEWS = """\
+dataset = scale.dataset("news")
+data = jgppn.prepare_data(dataset)
+"""
+
+
+def opening(text: str, *imports: str, before: str = "") -> list:
+    """A notebook's first two cells: ``text`` with :data:`SCALE_NOTE` under it, then the
+    :func:`setup` cell of ``imports`` (``before`` ahead of it)."""
+    return [new_markdown_cell(f"{text}\n\n{SCALE_NOTE}"), new_code_cell(before + setup(*imports))]
 
 QUICKSTART = [
-    new_markdown_cell(f"""\
+    *opening("""\
 # jgppn quick start
 
 Mazes and their exact solutions for each transition mechanism, then VIN and GPPN trained
-for a few epochs, their predicted policies, and the %Opt / %Suc table.
-
-{SCALE_NOTE}"""),
-    new_code_cell(setup("from jgppn.notebook import longest_path_maze, notebook_scale, "
-                        "train_planners")),
+for a few epochs, their predicted policies, and the %Opt / %Suc table.""",
+             "from jgppn.notebook import longest_path_maze, notebook_scale, train_planners"),
     new_markdown_cell("""\
 ## Mazes, exact distances and optimal policies
 
@@ -68,9 +75,7 @@ fig.tight_layout()"""),
 `make_train(config, data)` is one jit-compiled pure function of a key: init, every epoch
 (a `lax.scan` over shuffled batches, then validation), best-by-validation model selection
 and the selected model's test metrics."""),
-    new_code_cell("""\
-dataset = scale.dataset("news")
-data = jgppn.prepare_data(dataset)
+    new_code_cell(LOAD_NEWS + """\
 runs = train_planners(scale, data, ("vin", "gppn"))  # make_train per model
 ax = plot.plot_learning_curves([run.history["val_opt"] for run in runs.values()],
                                labels=[m.upper() for m in runs], title="validation %Opt")"""),
@@ -108,23 +113,18 @@ print(plot.markdown_table(["policy", "%Opt", "%Suc"], rows))"""),
 ]
 
 SEEDS = [
-    new_markdown_cell(f"""\
+    *opening("""\
 # Random-seed sensitivity
 
 The paper (Table 5) reports that GPPN varies less between runs than VIN. Here every seed
 of one model trains in **one compiled program** (`jgppn.sweep_train`: the training function
 mapped over a run axis), then we compare learning curves of all seeds and mean ± std with
 the paper's numbers. The full study, with checkpoints and several K, is
-`python -m experiments.seed_sensitivity`.
-
-{SCALE_NOTE}"""),
-    new_code_cell("import time\n\n" + setup(
-        "from jgppn.notebook import notebook_scale",
-        "from experiments.seed_sensitivity import paper_seven_runs, paper_tables, "
-        "paper_variance")),
-    new_code_cell("""\
-dataset = scale.dataset("news")
-data = jgppn.prepare_data(dataset)
+`python -m experiments.seed_sensitivity`.""",
+             "from jgppn.notebook import notebook_scale",
+             "from experiments.seed_sensitivity import paper_seven_runs, paper_tables, "
+             "paper_variance", before="import time\n\n"),
+    new_code_cell(LOAD_NEWS + """\
 seeds = list(range(scale.seeds))
 histories = {}
 for model in ("vin", "gppn"):
@@ -165,22 +165,17 @@ print(plot.markdown_table(["model", "K", "seeds ok", "train %Opt", "val %Opt", "
 ]
 
 INSIDE = [
-    new_markdown_cell(f"""\
+    *opening("""\
 # Inside the planner: how information propagates
 
 A VIN computes a value map `v^k` per iteration (the max over its q-channels), a GPPN an
 LSTM hidden state `h^k` (l_h channels per cell; here projected on the first principal
 component of the last one). Both start at the goal and spread outwards through the maze,
-`(F-1)/2` cells per iteration at most: the kernel size F sets the receptive field.
-
-{SCALE_NOTE}"""),
-    new_code_cell(setup("from jgppn.notebook import (goal_influence, longest_path_maze, "
-                        "notebook_scale,",
-                        "                            planner_intermediates, receptive_radius, "
-                        "train_planners)")),
-    new_code_cell("""\
-dataset = scale.dataset("news")
-data = jgppn.prepare_data(dataset)
+`(F-1)/2` cells per iteration at most: the kernel size F sets the receptive field.""",
+             "from jgppn.notebook import (goal_influence, longest_path_maze, notebook_scale,",
+             "                            planner_intermediates, receptive_radius, "
+             "train_planners)"),
+    new_code_cell(LOAD_NEWS + """\
 runs = train_planners(scale, data, ("vin", "gppn"))  # make_train per model
 test = dataset.test
 distances = np.asarray(jgppn.optimal_distances("news", test.mazes, test.goal_maps))

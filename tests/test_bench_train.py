@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import pytest
 
 from experiments import bench_train
+from tests.helpers import PLANNER_FLAG_ERRORS
 
 
 def test_prints_a_row_of_positive_numbers_per_model(capsys):
@@ -73,8 +74,7 @@ def test_memory_stats_counts_bytes():
     (["--repeats", "0"], "must be >= 1"),
     (["--micro-batch", "-1"], "--micro-batch must be >= 0, got -1"),
     (["--remat", "-2"], "remat must be 0 (off), n >= 1"),
-    (["--k", "0"], "k must be an integer >= 1, got 0"),
-    (["--f", "4"], "f must be odd"),
+    *PLANNER_FLAG_ERRORS,
     (["--size", "3"], "--size must be >= 5, got 3"),
     (["--impl", "fast"], "unknown impl 'fast'"),
 ])

@@ -46,6 +46,7 @@ from jgppn.doom.training import (
 from jgppn.metrics import actions_from_logits, policy_metrics
 from jgppn.models import PlannerConfig, count_params, make_planner
 from jgppn.training import HParams, check_hparams
+from tests.helpers import Killed, kill_after
 
 FRONT = ((-1, 0), (0, 1), (0, -1), (1, 0))  # view directions N, E, W, S as (dy, dx)
 
@@ -227,16 +228,9 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
     config = tiny_config("vin", epochs=3)
     hparams = HParams(learning_rate=3e-3)
 
-    class Stop(Exception):
-        pass
-
-    def stop_after_one(epoch, _row):
-        if epoch == 1:
-            raise Stop
-
-    with pytest.raises(Stop):
+    with pytest.raises(Killed):
         fit_doom(config, data_dir, 0, tmp_path / "a", hparams, progress=False,
-                 on_epoch=stop_after_one)
+                 on_epoch=kill_after(1))
     # a run started before micro_batch existed resumes (its default is filled in)
     with open(tmp_path / "a" / "config.json") as handle:
         record = json.load(handle)

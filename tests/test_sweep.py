@@ -19,6 +19,7 @@ from jgppn.data import save_dataset
 from jgppn.sweep import SweepError, run_sweep, summarize, sweep_train
 from jgppn.sweep_spec import SweepSpec, SweepSpecError
 from jgppn.training import HParams, make_train
+from tests.helpers import Killed, kill_after
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "sweep_two_process_worker.py")
@@ -240,19 +241,16 @@ def test_summary_mean_and_std_against_numpy(swept):
 # ------------------------------------------------------------------------------ resume
 
 
+def kill_after_first_epoch(spec, out, datasets):
+    """Run ``spec`` into ``out`` and stop it once its first group's first epoch is written."""
+    with pytest.raises(Killed):
+        run_sweep(spec, out, datasets=datasets, progress=False, on_epoch=kill_after(1))
+
+
 def test_resume_continues_a_killed_group_and_skips_finished_ones(spec, dataset, swept,
                                                                   tmp_path):
     datasets = {("news", 7): dataset}
-
-    class Killed(Exception):
-        pass
-
-    def kill(group, epoch, row):
-        if epoch == 1:
-            raise Killed
-
-    with pytest.raises(Killed):
-        run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, on_epoch=kill)
+    kill_after_first_epoch(spec, tmp_path / "s", datasets)
     gdir = tmp_path / "s" / "groups" / spec.groups()[0].name
     assert not (gdir / "result.json").exists() and (gdir / "checkpoints").is_dir()
     with pytest.raises(SweepError, match="already holds a sweep"):
@@ -290,16 +288,7 @@ def test_group_and_rows_from_before_spl_resume_and_summarise(spec, dataset, swep
     summarise with no SPL statistics and print ``--``."""
     datasets = {("news", 7): dataset}
     group = spec.groups()[0].name
-
-    class Killed(Exception):
-        pass
-
-    def kill(g, epoch, row):
-        if epoch == 1:
-            raise Killed
-
-    with pytest.raises(Killed):
-        run_sweep(spec, tmp_path / "s", datasets=datasets, progress=False, on_epoch=kill)
+    kill_after_first_epoch(spec, tmp_path / "s", datasets)
     path = tmp_path / "s" / "groups" / group / "history.jsonl"
     old = [{k: v for k, v in json.loads(line).items() if k not in ("train_spl", "val_spl")}
            for line in open(path)]

@@ -27,6 +27,7 @@ from jgppn.training import (
     micro_batch_size,
     split_arrays,
 )
+from tests.helpers import PLANNER_FLAG_ERRORS, Killed, kill_after
 from tests.reference import rollout_spl
 
 TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
@@ -131,16 +132,9 @@ def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tm
     assert full["test_opt"] == pytest.approx(float(history[1]["test_opt"]), abs=1e-6)
     assert full["best_epoch"] == int(history[0].best_epoch)
 
-    class Killed(Exception):
-        pass
-
-    def kill_after_first(epoch, row):
-        if epoch == 1:
-            raise Killed
-
     with pytest.raises(Killed):
         fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
-            progress=False, on_epoch=kill_after_first)
+            progress=False, on_epoch=kill_after(1))
     assert not os.path.exists(tmp_path / "killed" / "summary.json")
     with pytest.raises(RunError, match="already holds a run"):
         fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
@@ -180,8 +174,7 @@ def test_cli_train_evaluate_and_errors(dataset, tmp_path, capsys):
 
     for bad, message in [
         (["--model", "cnn"], "unknown model 'cnn'"),
-        (["--f", "4"], "f must be odd"),
-        (["--k", "0"], "k must be an integer >= 1, got 0"),
+        *PLANNER_FLAG_ERRORS,
         (["--mechanism", "moore"], "dataset is for mechanism 'news', expected 'moore'"),
         (["--size", "9"], "are 7x7, expected 9x9"),
         (["--lr", "-1"], "learning_rate must be a positive finite number"),

@@ -38,16 +38,13 @@ def _info(args) -> int:
 
 
 def main(argv=None) -> int:
+    from jgppn.data import add_build_flags
+
     parser = argparse.ArgumentParser(prog="python -m jgppn.doom",
                                      description="3D ViZDoom maze datasets")
     commands = parser.add_subparsers(dest="command", required=True)
     build = commands.add_parser("build", help="render a 3D dataset (resumable)")
-    build.add_argument("--mechanism", default="news", choices=["news", "moore", "diffdrive"])
-    build.add_argument("--size", type=int, default=15)
-    build.add_argument("--train", type=int, default=1000)
-    build.add_argument("--valid", type=int, default=200)
-    build.add_argument("--test", type=int, default=200)
-    build.add_argument("--seed", type=int, default=0)
+    add_build_flags(build, train=1000, valid=200, test=200)
     build.add_argument("--image-size", type=int, default=64)
     build.add_argument("--shard-size", type=int, default=64, help="mazes per shard file")
     build.add_argument("--wall-views", default="inside", choices=["inside", "black"])
