@@ -223,12 +223,12 @@ def train_variants(sizes: Sizes) -> list[tuple[str, str, str, bool]]:
     precision, the ``lax.conv`` form once per model at the default precision, and GPPN's
     default row once more with the drivers' in-epoch progress callback (a host callback: its
     cost on a GPU is a measurement to make); the dry run covers each model, precision,
-    implementation and the callback once (every code path, a third of the compiles)."""
+    implementation and the callback once, in as few rows as that takes (every code path, a
+    quarter of the rows): VIN runs the other implementation, the sweep VIN too."""
     impls = implementations()
     if sizes is DRY:
-        rows = [("vin", "float32", impls[0], False), ("gppn", "tf32", impls[0], True),
-                ("hypervin", "bfloat16", impls[0], False)]
-        return rows + [("gppn", "tf32", impl, False) for impl in impls[1:]]
+        return [("vin", "float32", impl, False) for impl in impls[1:]] + [
+            ("gppn", "tf32", impls[0], True), ("hypervin", "bfloat16", impls[0], False)]
     rows = []  # most telling first, as the budget may stop the list: GPPN, VIN, Hyper-VIN
     for name in ("gppn", "vin", "hypervin"):
         forms = impls if name != "hypervin" else impls[:1]  # Hyper-VIN has one form
@@ -248,7 +248,7 @@ def check_sweep(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> 
     dataset = build_dataset(0, "news", sizes.maze, n_train, sizes.batch, sizes.batch,
                             progress=False)
     data = prepare_data(dataset)
-    for name in ("gppn",) if sizes is DRY else ("gppn", "vin"):
+    for name in ("vin",) if sizes is DRY else ("gppn", "vin"):  # dry: the cheaper compile
         planner = PlannerConfig(mechanism="news", **sizes.planners[name])
         config = TrainConfig(planner=planner, epochs=1, batch_size=sizes.batch,
                              eval_batch_size=sizes.batch)

@@ -60,7 +60,9 @@ def test_data_train_evaluate_and_sweep_end_to_end(tmp_path, capsys):
                           "16", "--valid", "8", "--test", "8", "--out", str(data),
                           "--quiet"]) == 0
     assert data.is_file()
-    planner = ["--model", "gppn", "--mechanism", "news", "--k", "3", "--f", "3", "--l-h", "4"]
+    # VIN: the cheapest planner to compile (the commands do not depend on the model)
+    planner = ["--model", "vin", "--mechanism", "news", "--k", "3", "--f", "3", "--l-h", "4",
+               "--l-q", "4"]
     assert commands.main(["train", *planner, "--epochs", "1", "--batch-size", "8",
                           "--eval-batch-size", "8", "--data", str(data), "--out", str(run),
                           "--quiet"]) == 0
@@ -77,8 +79,8 @@ def test_data_train_evaluate_and_sweep_end_to_end(tmp_path, capsys):
 
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({
-        "name": "tiny", "models": ["gppn"], "mechanisms": ["news"], "sizes": [7], "ks": [3],
-        "fs": [3], "l_hs": [4], "seeds": 2, "epochs": 1, "batch_size": 8,
+        "name": "tiny", "models": ["vin"], "mechanisms": ["news"], "sizes": [7], "ks": [3],
+        "fs": [3], "l_hs": [4], "l_qs": [4], "seeds": 2, "epochs": 1, "batch_size": 8,
         "eval_batch_size": 8, "data": str(data)}))
     assert commands.main(["sweep", str(spec), "--out", str(sweep_dir), "--quiet"]) == 0
     assert "2 runs in 1 groups (0 read back)" in capsys.readouterr().out

@@ -38,6 +38,7 @@ def test_dry_run_measures_every_section(dry_run):
         assert row["xla_train_mib"] > 0 and row["xla_eval_mib"] > 0  # CPU gives an analysis
     assert {r["model"] for r in rows} == {"vin", "gppn", "hypervin"}
     assert {r["precision"] for r in rows} == set(gpu_check.PRECISIONS)
+    assert {r["impl"] for r in rows} == set(gpu_check.implementations())
     sweep = sections["sweep"]
     assert [r["runs"] for r in sweep] == list(gpu_check.DRY.sweep_runs)
     assert sweep[0]["summed_over_single"] == 1.0
