@@ -39,7 +39,9 @@ from jgppn.training import (
 )
 from tests.test_doom_model import synthetic_views, tiny_config, write_synthetic_doom_dir
 
-CONFIG = TrainConfig(planner=PlannerConfig(model="gppn", mechanism="news", k=3, f=3, l_h=8),
+# VIN: the cheapest planner to compile (the callback is the epoch's, whatever the model)
+CONFIG = TrainConfig(planner=PlannerConfig(model="vin", mechanism="news", k=3, f=3, l_h=8,
+                                           l_q=8),
                      epochs=2, batch_size=8, eval_batch_size=24)
 HP = HParams(learning_rate=3e-3)
 SPEC = {"base": {"epochs": 1, "batch_size": 16, "eval_batch_size": 32,
@@ -163,7 +165,7 @@ def test_fit_with_progress_equals_quiet_and_prints_batches_without_tqdm(
     for epoch in (1, 2):
         assert re.search(rf"^epoch {epoch}: 8/8 batch in \d+ s, 0 s left \[mazes/s=[\d.]+\]$",
                          err, re.M), err
-    assert re.search(r"^gppn news: 2/2 epoch in ", err, re.M), err
+    assert re.search(r"^vin news: 2/2 epoch in ", err, re.M), err
 
 
 # ----------------------------------------------------------------------------- sweep
@@ -368,9 +370,10 @@ def test_bench_train_progress_rows(capsys, monkeypatch):
 
     monkeypatch.setattr(bench_train, "BatchProgress", Counting)
     args = ["--models", "vin", "--batches", "2", "--batch-size", "4", "--eval-mazes", "4",
-            "--repeats", "1", "--progress"]
+            "--repeats", "1", "--progress", "--k", "3", "--f", "3", "--l-h", "4"]
     assert bench_train.main(args) == 0
     out = capsys.readouterr().out
-    rows = re.findall(r"^\| vin K=20 F=5 micro \d+ progress \|(.*)\|$", out, re.MULTILINE)
+    rows = re.findall(r"^\| vin K=3 F=3 l_h=4 micro \d+ progress \|(.*)\|$", out,
+                      re.MULTILINE)
     assert len(rows) == 2 and all(float(v) > 0 for v in rows[0].split("|"))
     assert calls == [1, 2, 1, 2]
