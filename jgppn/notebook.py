@@ -130,15 +130,18 @@ def goal_influence(config: PlannerConfig, params, maze, goal_map):
     receptive field around the goal (those cells compute the same numbers either way),
     which grows by (F-1)/2 cells per iteration (:func:`receptive_radius`).
     """
-    mazes = jnp.stack([maze, maze])
-    goals = jnp.stack([goal_map, jnp.zeros_like(goal_map)])
-    _, inter = make_planner(config).apply({"params": params}, mazes, goals,
-                                          return_intermediates=True)
-    if "v" in inter:  # [K,2,O,S,S] -> [K,2,S,S,O]
-        states = jnp.moveaxis(inter["v"], 2, -1)
-    else:  # [K,2,S,S,l_h]
-        states = inter["h"]
-    return jnp.abs(states[:, 0] - states[:, 1]).max(axis=-1)
+    planner = make_planner(config)
+
+    def states(goals):
+        # One maze a call: both calls then run the same arithmetic on every cell (within one
+        # batch, compiled code may treat batch positions differently in the last bits).
+        _, inter = planner.apply({"params": params}, maze[None], goals[None],
+                                 return_intermediates=True)
+        if "v" in inter:  # [K,1,O,S,S] -> [K,S,S,O]
+            return jnp.moveaxis(inter["v"][:, 0], 1, -1)
+        return inter["h"][:, 0]  # [K,S,S,l_h]
+
+    return jnp.abs(states(goal_map) - states(jnp.zeros_like(goal_map))).max(axis=-1)
 
 
 def receptive_radius(config: PlannerConfig, k: int) -> int:
