@@ -25,7 +25,9 @@ def manager(directory: str | os.PathLike, max_to_keep: int = 2) -> ocp.Checkpoin
     path = os.path.abspath(os.fspath(directory))
     options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                            cleanup_tmp_directories=True)
-    return ocp.CheckpointManager(path, options=options)
+    # The handler named up front lets ``item_metadata`` read a step's shapes before restoring.
+    return ocp.CheckpointManager(path, options=options,
+                                 item_handlers=ocp.StandardCheckpointHandler())
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state) -> None:
@@ -36,6 +38,51 @@ def save(mgr: ocp.CheckpointManager, step: int, state) -> None:
 
 def latest_step(mgr: ocp.CheckpointManager) -> int | None:
     return mgr.latest_step()
+
+
+def _leaf_name(path) -> str:
+    """A leaf's key path as orbax names its arrays: keys, attributes and indices joined by dots."""
+    parts = []
+    for key in path:
+        for attr in ("key", "name", "idx"):
+            if hasattr(key, attr):
+                parts.append(str(getattr(key, attr)))
+                break
+        else:
+            parts.append(str(key))
+    return ".".join(parts)
+
+
+def _check_matches(mgr: ocp.CheckpointManager, step: int, abstract) -> None:
+    """Compare the stored arrays' names, shapes and dtypes with ``abstract``'s, before reading.
+
+    A mismatch found by orbax itself surfaces only after it has started reading every array
+    in the background, and its abandoned reads are not cancelled cleanly; the stored
+    metadata answers the same question without touching the arrays.
+    """
+    try:
+        stored = mgr.item_metadata(step)
+        stored = {leaf.name: (tuple(leaf.shape), str(leaf.dtype))
+                  for leaf in jax.tree.leaves(getattr(stored, "tree", stored))}
+    except Exception as err:  # a damaged _METADATA or manifest: any of json's, orbax's errors
+        raise CheckpointError(f"{mgr.directory}: checkpoint {step} cannot be restored: its "
+                              f"metadata is unreadable ({type(err).__name__}: "
+                              f"{str(err)[:200]})") from None
+    wanted = {_leaf_name(path): (tuple(x.shape), str(x.dtype))
+              for path, x in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    if stored == wanted:
+        return
+    missing = sorted(set(wanted) - set(stored))
+    extra = sorted(set(stored) - set(wanted))
+    differ = sorted(n for n in set(wanted) & set(stored) if wanted[n] != stored[n])
+    detail = "; ".join(
+        part for part in (
+            f"not in the checkpoint: {missing[:3]}" if missing else "",
+            f"not in the model: {extra[:3]}" if extra else "",
+            ", ".join(f"{n}: stored {stored[n][0]} {stored[n][1]}, model {wanted[n][0]} "
+                      f"{wanted[n][1]}" for n in differ[:3])) if part)
+    raise CheckpointError(f"{mgr.directory}: checkpoint {step} cannot be restored into this "
+                          f"model ({detail})")
 
 
 def restore(mgr: ocp.CheckpointManager, template, step: int | None = None,
@@ -55,6 +102,7 @@ def restore(mgr: ocp.CheckpointManager, template, step: int | None = None,
         return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
 
     abstract = jax.tree.map(abstract_leaf, template)
+    _check_matches(mgr, step, abstract)
     try:
         return mgr.restore(step, args=ocp.args.StandardRestore(abstract))
     except Exception as err:  # orbax raises many types for damaged or mismatched files

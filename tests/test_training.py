@@ -201,14 +201,17 @@ def test_missing_and_corrupt_checkpoints(dataset, tmp_path, capsys):
     # A model of another shape cannot take these parameters: one clear error.
     other = TrainConfig(planner=PlannerConfig(model="vin", mechanism="news", k=4, f=5, l_h=8,
                                               l_q=8), epochs=3, batch_size=16)
-    with pytest.raises(CheckpointError, match="cannot be restored into this model"):
+    # It is found from the stored metadata, before orbax starts reading arrays, and the
+    # message names the first array that differs.
+    with pytest.raises(CheckpointError, match=r"cannot be restored into this model \(.*"
+                       r"best_params.q: stored \(3, 3, 1, 8\) float32, model \(5, 5, 1, 8\)"):
         restore_best_params(tmp_path / "r", other, record, sample)
     for step in os.listdir(tmp_path / "r" / "checkpoints"):
         for root, _, files in os.walk(tmp_path / "r" / "checkpoints" / step):
             for name in files:
                 with open(os.path.join(root, name), "wb") as handle:
                     handle.write(b"garbage")
-    with pytest.raises(CheckpointError, match="cannot be restored"):
+    with pytest.raises(CheckpointError, match="cannot be restored: its metadata is unreadable"):
         restore_best_params(tmp_path / "r", config, record, sample)
     import shutil
 
