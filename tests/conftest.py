@@ -1,12 +1,16 @@
 """Fixtures shared by the training and sweep tests: one tiny 7x7 NEWS dataset.
 
-The suite's programs are tiny and compiled once each: on the CPU, LLVM's optimisation of
-them costs more than they ever run (about half of a test's CPU time at the default level).
-So the tests compile with ``--xla_backend_optimization_level=0`` and LLVM's expensive passes
-off (``tests.test_models`` already asked for the first per program), appended to any
-``XLA_FLAGS`` already set, before JAX starts its backend; xdist's workers and subprocesses
-started with this environment inherit them. ``JGPPN_TEST_XLA_OPTIMISE=1`` keeps XLA's default
-optimisation (to run a test as the library runs)."""
+Fast compiles are opt-in. ``JGPPN_TEST_FAST_COMPILE=1`` compiles the tests with
+``--xla_backend_optimization_level=0`` and LLVM's expensive passes off. On the CPU, LLVM's
+optimisation of the suite's tiny programs costs more than they ever run. The flags are
+appended to any ``XLA_FLAGS`` already set, before JAX starts its backend, and xdist's workers
+and subprocesses started with this environment inherit them.
+
+They are not the default: with both flags set for every program, XLA's CPU compiler
+segfaulted in 2 of 3 whole-suite runs on 2 cores (one pytest worker each time, in
+``backend_compile_and_load``, during tests/test_training.py), and no run crashed without
+them. ``tests.test_models`` still asks for level 0 on its own programs, as it did before.
+"""
 
 import os
 
@@ -15,7 +19,7 @@ FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",
 
 
 def _fast_compile_flags() -> None:
-    if os.environ.get("JGPPN_TEST_XLA_OPTIMISE", "") not in ("", "0"):
+    if os.environ.get("JGPPN_TEST_FAST_COMPILE", "") in ("", "0"):
         return
     flags = os.environ.get("XLA_FLAGS", "")
     extra = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in flags]
