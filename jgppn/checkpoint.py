@@ -40,19 +40,6 @@ def latest_step(mgr: ocp.CheckpointManager) -> int | None:
     return mgr.latest_step()
 
 
-def _leaf_name(path) -> str:
-    """A leaf's key path as orbax names its arrays: keys, attributes and indices joined by dots."""
-    parts = []
-    for key in path:
-        for attr in ("key", "name", "idx"):
-            if hasattr(key, attr):
-                parts.append(str(getattr(key, attr)))
-                break
-        else:
-            parts.append(str(key))
-    return ".".join(parts)
-
-
 def _check_matches(mgr: ocp.CheckpointManager, step: int, abstract) -> None:
     """Compare the stored arrays' names, shapes and dtypes with ``abstract``'s, before reading.
 
@@ -68,8 +55,9 @@ def _check_matches(mgr: ocp.CheckpointManager, step: int, abstract) -> None:
         raise CheckpointError(f"{mgr.directory}: checkpoint {step} cannot be restored: its "
                               f"metadata is unreadable ({type(err).__name__}: "
                               f"{str(err)[:200]})") from None
-    wanted = {_leaf_name(path): (tuple(x.shape), str(x.dtype))
-              for path, x in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    # orbax's own names for the leaves ("params.lstm.w_ih", "opt_state.1.0.nu.c0.bias").
+    wanted = {name: (tuple(x.shape), str(x.dtype))
+              for name, x in ocp.tree.to_flat_dict(abstract, sep=".").items()}
     if stored == wanted:
         return
     missing = sorted(set(wanted) - set(stored))
