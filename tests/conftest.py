@@ -10,9 +10,21 @@ They are not the default: with both flags set for every program, XLA's CPU compi
 segfaulted in 2 of 3 whole-suite runs on 2 cores (one pytest worker each time, in
 ``backend_compile_and_load``, during tests/test_training.py), and no run crashed without
 them. ``tests.test_models`` still asks for level 0 on its own programs, as it did before.
+
+Compiled programs are shared through JAX's persistent compilation cache, on by default. Many
+tests build the same tiny programs again (each ``make_train`` or CLI subprocess traces fresh
+closures, which JAX's in-memory caches do not recognise), and compiling is most of the suite's
+time on a CPU. The cache is one new directory per session (fresh, like CI's clean clone; made
+by the first process, inherited by xdist's workers and by subprocesses through the environment,
+and removed at the end). It is keyed by the program, the compile options and the JAX version,
+so a hit is the same executable. ``JGPPN_TEST_COMPILE_CACHE=0`` turns it off; a
+``JAX_COMPILATION_CACHE_DIR`` already set is used as it is and kept.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 
 FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",
                       "--xla_llvm_disable_expensive_passes=true")
@@ -27,7 +39,20 @@ def _fast_compile_flags() -> None:
         os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
 
 
+def _session_compile_cache() -> None:
+    if os.environ.get("JGPPN_TEST_COMPILE_CACHE", "") == "0":
+        return
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the user's, or this session's (a worker)
+        return
+    cache_dir = tempfile.mkdtemp(prefix="jgppn-test-xla-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache_dir
+    # the suite's programs compile in well under JAX's default 1 s threshold
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    atexit.register(shutil.rmtree, cache_dir, ignore_errors=True)
+
+
 _fast_compile_flags()  # before anything below imports JAX and starts its backend
+_session_compile_cache()
 
 import pytest  # noqa: E402
 
