@@ -1,7 +1,7 @@
 """The paper's Table 8: VIN and GPPN on 3D ViZDoom mazes (%Acc, %Opt, %Suc per split).
 
     python -m experiments.doom3d --preset smoke|cpu|paper [--mechanisms news,moore,diffdrive]
-        [--models vin,gppn] [--out results/doom3d] [--data-dir data/doom3d]
+        [--models vin,gppn] [--epochs N] [--out results/doom3d] [--data-dir data/doom3d]
 
 For each transition kernel it builds (or finishes: cached and resumable) the 3D dataset with
 ``jgppn.doom``'s builder, trains the joint model (image encoder + design head + planner,
@@ -89,6 +89,20 @@ PRESETS = {
                     reduction="a smoke test: 7×7 mazes, 16×16 images, 8/4/4 mazes, 1 epoch, "
                               "K 5, l_h 8, l_q 8 (numbers meaningless)"),
 }
+
+
+def with_epochs(preset: Preset, epochs: int) -> Preset:
+    """``preset`` trained for ``epochs`` instead of its own budget, under the name
+    ``<preset>-e<epochs>`` (its own run directories and files; the rendered datasets, which
+    do not depend on the budget, are shared)."""
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"--epochs must be a positive integer, got {epochs!r}")
+    if epochs == preset.epochs:
+        return preset
+    return dataclasses.replace(
+        preset, name=f"{preset.name}-e{epochs}", epochs=epochs,
+        reduction=f"{preset.reduction}; trained {epochs} epochs instead of the "
+                  f"`{preset.name}` preset's {preset.epochs}")
 
 
 def paper_table() -> dict:
@@ -267,6 +281,8 @@ def main(argv=None) -> int:
     parser.add_argument("--data-dir", default="data/doom3d", help="3D dataset cache")
     parser.add_argument("--seed", type=int, default=0, help="data and training seed")
     parser.add_argument("--workers", type=int, default=None, help="render processes")
+    parser.add_argument("--epochs", type=int, help="train this many epochs instead of the "
+                        "preset's (its files are named <preset>-e<epochs>)")
     parser.add_argument("--quiet", action="store_true")
     parser.add_argument("--results", help="a results root (as experiments.run_all's --out): "
                         "also write its 3d-results/<preset>/result.json and table.md")
@@ -281,6 +297,8 @@ def main(argv=None) -> int:
                 if bad or not chosen:
                     raise ValueError(f"--{name} must be a subset of {','.join(allowed)}")
                 preset = dataclasses.replace(preset, **{name: chosen})
+        if args.epochs is not None:
+            preset = with_epochs(preset, args.epochs)
         run(preset, args.out, args.data_dir, args.seed, not args.quiet, args.workers,
             args.results)
     except (ValueError, FileNotFoundError) as err:

@@ -6,6 +6,7 @@ smoke run of ``experiments.doom3d`` needs vizdoom.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -374,6 +375,35 @@ def test_smoke_preset_runs_end_to_end(tmp_path, monkeypatch):
                         "--data-dir", "data", "--quiet"]) == 0
     with open(tmp_path / "res" / "smoke.json") as handle:
         assert json.load(handle)["rows"][0]["ours"] == row["ours"]
+    # --epochs: a run of its own (smoke-e2), on the same rendered data, the preset's untouched
+    renders = sorted(os.listdir(tmp_path / "data"))
+    assert doom3d.main(["--preset", "smoke", "--models", "vin", "--out", "res",
+                        "--data-dir", "data", "--quiet", "--epochs", "2"]) == 0
+    assert sorted(os.listdir(tmp_path / "data")) == renders
+    with open(tmp_path / "res" / "smoke-e2.json") as handle:
+        longer = json.load(handle)
+    assert longer["preset"]["epochs"] == 2 and longer["rows"][0]["epochs_done"] == 2
+    history = (tmp_path / "res" / "smoke-e2" / "vin_news" / "history.jsonl").read_text()
+    assert len(history.splitlines()) == 2
+    assert "trained 2 epochs instead of the `smoke` preset's 1" in (
+        tmp_path / "res" / "smoke-e2.md").read_text()
+    with open(tmp_path / "res" / "smoke.json") as handle:
+        assert json.load(handle)["rows"][0]["ours"] == row["ours"]
+
+
+def test_epochs_override_names_its_own_preset_and_rejects_bad_values(capsys):
+    from experiments import doom3d
+
+    cpu = doom3d.PRESETS["cpu"]
+    longer = doom3d.with_epochs(cpu, 80)
+    assert (longer.name, longer.epochs) == ("cpu-e80", 80)
+    assert dataclasses.replace(longer, name="cpu", epochs=20, reduction=cpu.reduction) == cpu
+    assert doom3d.with_epochs(cpu, 20) is cpu
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match=f"--epochs must be a positive integer, got {bad}"):
+            doom3d.with_epochs(cpu, bad)
+    assert doom3d.main(["--preset", "smoke", "--epochs", "0"]) == 2
+    assert "--epochs must be a positive integer, got 0" in capsys.readouterr().err
 
 
 def test_paper_f_choices():
