@@ -8,7 +8,7 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
 2. ``train``: :func:`experiments.bench_train.bench` rows (an epoch of training and the
    evaluation pass, after compilation) for VIN, GPPN and Hyper-VIN at the paper's sizes
    (15x15 NEWS, batch 32; VIN K=20 F=5, GPPN K=20 F=9, l_h 150 / l_q 600; Hyper-VIN K=20 F=3
-   at Table 9's l_h 75 / l_q 300), each in float32 at the highest matmul precision, at JAX's
+   at Table 10's l_h 75 / l_q 300), each in float32 at the highest matmul precision, at JAX's
    default matmul precision (TF32 on recent NVIDIA GPUs) and in bfloat16, and for each
    planner implementation the build offers (patch matmuls and ``lax.conv``), with compile
    seconds, matmul TFLOP/s achieved, XLA's memory analysis of both programs and the device's

@@ -1,4 +1,4 @@
-"""Appendix Table 9 (table:hypervin): Hyper-VIN, VIN, GPPN over several seeds, and value
+"""Appendix Table 10 (table:hypervin): Hyper-VIN, VIN, GPPN over several seeds, and value
 iteration.
 
     python -m experiments.hypervin --preset smoke|cpu|paper [--out results]
@@ -94,12 +94,12 @@ def render(outcome, plan, tables):
     body = ("Test split, mean ± std over seeds (paper: 7 runs).\n\n" + rp.markdown_table(
         ["mechanism", "model", "runs", "diverged", "%Opt", "paper %Opt", "%Suc",
          "paper %Suc", "SPL x100"], lines))
-    text = rp.document("Table 9: Hyper-VIN and value iteration", outcome.preset, plan.note,
+    text = rp.document("Table 10: Hyper-VIN and value iteration", outcome.preset, plan.note,
                        body, outcome=outcome)
     return rp.Rendered(text, cells)
 
 
-EXPERIMENT = rp.Experiment("hypervin", "Table 9: Hyper-VIN and value iteration", plan, render,
+EXPERIMENT = rp.Experiment("hypervin", "Table 10: Hyper-VIN and value iteration", plan, render,
                            run)
 
 

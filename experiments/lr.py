@@ -1,4 +1,4 @@
-"""Appendix Table 8 (table:lr): test %Opt for learning rates 1e-4, 1e-3, 5e-3 and 1e-2.
+"""Appendix Table 9 (table:lr): test %Opt for learning rates 1e-4, 1e-3, 5e-3 and 1e-2.
 
     python -m experiments.lr --preset smoke|cpu|paper [--out results]
 
@@ -59,12 +59,12 @@ def render(outcome, plan, tables):
             lines.append(line)
     body = ("Test %Opt: ours (paper); -- diverged.\n\n" + rp.markdown_table(
         ["mechanism", "model", "K", "F", *(f"lr {lr:g}" for lr in LRS)], lines))
-    text = rp.document("Table 8: learning rates", outcome.preset, plan.note, body,
+    text = rp.document("Table 9: learning rates", outcome.preset, plan.note, body,
                        outcome=outcome)
     return rp.Rendered(text, cells)
 
 
-EXPERIMENT = rp.Experiment("lr", "Table 8: learning rates", plan, render)
+EXPERIMENT = rp.Experiment("lr", "Table 9: learning rates", plan, render)
 
 
 def main(argv=None) -> int:

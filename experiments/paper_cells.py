@@ -74,8 +74,8 @@ class Cell:
 
 
 # Most important first (the paper-scale issue's order): Table 6's GPPN at its best (K, F) per
-# kernel, VIN's best NEWS cell for the paper's 30 epochs and its seeds, Table 8's learning
-# rates, VIN's K at F=5, then Hyper-VIN (Table 9's halved sizes) and the rest of Table 6.
+# kernel, VIN's best NEWS cell for the paper's 30 epochs and its seeds, Table 9's learning
+# rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes) and the rest of Table 6.
 CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "Table 3/6 VIN NEWS at the paper's best (K, F)"),
@@ -86,11 +86,11 @@ CELLS = (
     Cell("vin", "news", 20, 5, 30, "VIN NEWS seed 2", seed=2),
     Cell("vin", "news", 20, 5, 30, "VIN NEWS on a dataset from the authors' generator",
          data="authors"),
-    Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 5e-3", lr=5e-3),
-    Cell("vin", "news", 20, 5, 30, "Table 8 VIN lr 1e-2", lr=1e-2),
+    Cell("vin", "news", 20, 5, 30, "Table 9 VIN lr 5e-3", lr=5e-3),
+    Cell("vin", "news", 20, 5, 30, "Table 9 VIN lr 1e-2", lr=1e-2),
     Cell("vin", "news", 5, 5, 30, "Table 2 VIN K=5 at F=5"),
     Cell("vin", "news", 10, 5, 30, "Table 2 VIN K=10 at F=5"),
-    Cell("hypervin", "news", 20, 3, 30, "Table 9 Hyper-VIN (l_h 75, l_q 300, F 3)",
+    Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN (l_h 75, l_q 300, F 3)",
          l_h=75, l_q=300),
     Cell("vin", "moore", 30, 5, 30, "Table 6 VIN Moore at the paper's best (K, F)"),
     Cell("vin", "diffdrive", 30, 3, 30, "Table 6 VIN DiffDrive at the paper's best (K, F)"),

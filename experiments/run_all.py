@@ -5,7 +5,7 @@
 
 Order: Table 3 (K x F; its runs also give Tables 1, 2 and Figures 2, 3), Table 2, Table 1,
 Table 5 (seed variance), Table 6 (learning speed), Table 7 (maze size), Table 4 (dataset
-size), Figure 2, Figure 3, Table 8 (learning rates), Table 9 (Hyper-VIN, value iteration),
+size), Figure 2, Figure 3, Table 9 (learning rates), Table 10 (Hyper-VIN, value iteration),
 size generalisation, the 3D ViZDoom table (``experiments.doom3d``: its rendered datasets
 under ``--data-dir``/doom3d), and with ``--seeds-beyond N`` (default 32 on an accelerator, 0 on CPU)
 Table 5 again with N seeds. Every table resumes: rerun the same command after an

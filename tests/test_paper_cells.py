@@ -19,7 +19,7 @@ def test_cells_run_at_the_papers_settings():
         assert (pc.SIZE, pc.TRAIN, pc.VALID, pc.TEST) == (15, 25000, 5000, 5000)
         hp = cell.hparams()
         assert hp._replace(learning_rate=1e-3) == HParams()  # decay 0.99, eps 1e-6, clip 40
-        if cell.model == "hypervin":  # Table 9's halved sizes
+        if cell.model == "hypervin":  # Table 10's halved sizes
             assert (config.planner.l_h, config.planner.l_q, config.planner.f) == (75, 300, 3)
         else:
             assert (config.planner.l_h, config.planner.l_q) == (150, 600)
