@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(PY) -m experiments.demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto
+	$(PY) -m pytest -q -n auto --dist loadgroup
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -n auto -m slow

@@ -82,11 +82,22 @@ def _execute(name: str, cache_dir: str):
     return notebook
 
 
+def _compile_cache_dir(request, tmp_path) -> str:
+    """The session's compile cache (tests/conftest.py), so that the kernels share programs with
+    the rest of the suite; without one, pytest's cache folder (kept between runs), or, with
+    pytest's cache plugin off (``-p no:cacheprovider``), a folder of this test's own."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    cache = getattr(request.config, "cache", None)
+    if cache is not None:
+        return str(cache.mkdir("jax-compilation-cache"))
+    return str(tmp_path / "jax-compilation-cache")
+
+
 # quick start first: inside_the_planner then reuses its compiled programs from the cache
 @pytest.mark.parametrize("name", list(EXPECTED))
-def test_notebook_runs_headless(name, request):
-    cache_dir = str(request.config.cache.mkdir("jax-compilation-cache"))
-    notebook = _execute(name, cache_dir)
+def test_notebook_runs_headless(name, request, tmp_path):
+    notebook = _execute(name, _compile_cache_dir(request, tmp_path))
     outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     text = "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "")

@@ -12,6 +12,10 @@ import pytest
 from experiments.run_all import STEPS
 from jgppn import reproduce as rp
 
+# one xdist worker for the whole file (the Makefile's --dist loadgroup): the smoke fixture
+# below runs every experiment, which two workers would otherwise each run again
+pytestmark = pytest.mark.xdist_group("reproduce-smoke")
+
 MODULES = STEPS  # (results directory, module), in run_all's order (shared runs first)
 FIGURES = {"2d-varying-maze-size": ["curves.png"], "2d-varying-train-size": ["curves.png"],
            "sensitivity": ["sensitivity.png"], "stability": ["curves-news.png"],
@@ -75,7 +79,7 @@ def test_paper_values_sit_next_to_ours(smoke):
                                                        F=3, mechanism="news")
     assert 0.0 <= cell["opt"]["mean"] <= 100.0
     text = open(os.path.join(smoke["out"], "lr", "smoke", "table.md")).read()
-    assert "(92.0)" in text and "(99.0)" in text  # Table 8, NEWS, lr 1e-3
+    assert "(92.0)" in text and "(99.0)" in text  # Table 9, NEWS, lr 1e-3
     text = open(os.path.join(smoke["out"], "hypervin", "smoke", "table.md")).read()
     assert "75.1 ± 11.4" in text and "Value Iteration" in text
     result = json.load(open(os.path.join(smoke["out"], "2d-learning-speed", "smoke",

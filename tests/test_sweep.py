@@ -31,6 +31,10 @@ SPEC = {"base": {"epochs": 2, "batch_size": 16, "eval_batch_size": 32,
 NUMERIC = ("best_val_loss", "best_val_opt", "best_val_suc", "test_loss", "test_opt",
            "test_suc", "final_train_opt", "final_val_opt", "best_val_spl", "test_spl")
 
+# one xdist worker for the file (the Makefile's --dist loadgroup): nearly every test shares
+# the sweep and standalone-run fixtures below, which each worker would otherwise build again
+pytestmark = pytest.mark.xdist_group("sweep-fixtures")
+
 
 @pytest.fixture(scope="module")
 def spec():

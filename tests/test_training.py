@@ -32,6 +32,8 @@ from tests.reference import rollout_spl
 
 TINY = PlannerConfig(model="vin", mechanism="news", k=4, f=3, l_h=8, l_q=8)
 CONFIG = TrainConfig(planner=TINY, epochs=3, batch_size=16, eval_batch_size=32)
+# the tests that share the `history` fixture run on one xdist worker (--dist loadgroup)
+SHARES_HISTORY = pytest.mark.xdist_group("training-history")
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +42,7 @@ def history(data):
     return state, {k: np.asarray(v) for k, v in history.items()}
 
 
+@SHARES_HISTORY
 def test_train_is_deterministic_and_learns(data, history):
     state, first = history
     _, again = make_train(CONFIG, data)(jax.random.key(0), HParams(learning_rate=3e-3))
@@ -50,6 +53,7 @@ def test_train_is_deterministic_and_learns(data, history):
     assert not first["diverged"].any()
 
 
+@SHARES_HISTORY
 def test_selection_uses_validation_only(history):
     state, h = history
     best = int(np.argmax(h["val_opt"])) + 1
@@ -58,6 +62,7 @@ def test_selection_uses_validation_only(history):
     assert 0.0 <= float(h["test_opt"]) <= 1.0
 
 
+@SHARES_HISTORY
 def test_different_seeds_differ(data, history):
     _, other = make_train(CONFIG, data)(jax.random.key(1), HParams(learning_rate=3e-3))
     assert not np.array_equal(history[1]["train_loss"], np.asarray(other["train_loss"]))
@@ -124,6 +129,7 @@ def test_micro_batch_size_is_a_divisor():
         TrainConfig(micro_batch=-1)
 
 
+@SHARES_HISTORY
 def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tmp_path):
     full = fit(CONFIG, dataset, 0, tmp_path / "full", HParams(learning_rate=3e-3),
                progress=False)
@@ -224,6 +230,7 @@ def test_missing_and_corrupt_checkpoints(dataset, tmp_path, capsys):
 # ------------------------------------------------------------------------------ SPL
 
 
+@SHARES_HISTORY
 def test_evaluation_spl_equals_python_rollouts_of_the_planner(data, history):
     state, h = history
     split = data.test
@@ -251,6 +258,7 @@ def _strip_spl(path) -> int:
     return len(rows)
 
 
+@SHARES_HISTORY
 def test_run_directory_from_before_spl_resumes_and_evaluates(dataset, history, tmp_path,
                                                              capsys):
     """A run killed after epoch 1 whose history rows lack SPL (written before it existed)
