@@ -99,8 +99,10 @@ def with_epochs(preset: Preset, epochs: int) -> Preset:
         raise ValueError(f"--epochs must be a positive integer, got {epochs!r}")
     if epochs == preset.epochs:
         return preset
+    from jgppn.reproduce import epochs_variant  # lazily, as this module's other jgppn imports
+
     return dataclasses.replace(
-        preset, name=f"{preset.name}-e{epochs}", epochs=epochs,
+        preset, name=epochs_variant(preset.name, epochs), epochs=epochs,
         reduction=f"{preset.reduction}; trained {epochs} epochs instead of the "
                   f"`{preset.name}` preset's {preset.epochs}")
 

@@ -5,7 +5,8 @@
 Reads ``OUT/<table>/<preset>/result.json`` and ``table.md`` of every table that has run (any
 preset), and writes ``OUT/REPORT.md`` (or ``--report``): an index saying which preset
 produced each table, then each table's markdown with its figures, paper before cpu before
-smoke.
+smoke. A preset trained for another epoch budget (``cpu-e80``, from ``experiments.doom3d
+--epochs 80``) is listed with its preset, after it.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
     evidence lands) comes first, then the paper-scale cells of ``out_root/paper-cells/``."""
     results = sorted(results, key=lambda r: (ORDER.index(r["experiment"]) if r["experiment"]
                                              in ORDER else len(ORDER), r["experiment"],
-                                             rp.PRESET_RANK.get(r["preset"], 9), r["dir"]))
+                                             rp.preset_order(r["preset"]), r["dir"]))
     lines = ["# jgppn: the paper's tables and figures, reproduced", "",
              "The paper's numbers (from `jgppn/paper_tables.json`) sit beside ours as "
              "equals only where the settings match: the `paper` preset and the paper-scale "
@@ -127,7 +128,7 @@ def write_report(out: str, presets=rp.PRESETS, path: str | None = None) -> str:
     """Write ``path`` (default ``OUT/REPORT.md``): the report of every finished table of
     ``presets`` in ``out``; says so in one line and returns the path."""
     path = path or os.path.join(out, "REPORT.md")
-    results = [r for r in rp.collect_results(out) if r["preset"] in presets]
+    results = [r for r in rp.collect_results(out) if rp.base_preset(r["preset"]) in presets]
     text = build_report(results, os.path.dirname(os.path.abspath(path)), out)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_open(path, "w") as handle:

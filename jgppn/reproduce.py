@@ -26,6 +26,7 @@ import argparse
 import hashlib
 import json
 import os
+import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -54,6 +55,28 @@ from jgppn.sweep_spec import SweepSpec
 
 PRESETS = ("smoke", "cpu", "paper")
 PRESET_RANK = {"paper": 0, "cpu": 1, "smoke": 2}
+_EPOCHS_VARIANT = re.compile(r"^(?P<base>.+)-e(?P<epochs>[1-9][0-9]*)$")
+
+
+def epochs_variant(preset: str, epochs: int) -> str:
+    """The name of ``preset`` trained for ``epochs`` instead of its own budget, ``<preset>-e<N>``
+    (``experiments.doom3d --epochs``): its own run directories and result files."""
+    return f"{preset}-e{epochs}"
+
+
+def base_preset(name: str) -> str:
+    """The preset that ``name`` belongs to: ``name`` itself, or ``P`` for an epochs variant
+    ``P-e<N>`` of a known preset ``P`` (so that reports list the variant with its preset)."""
+    match = _EPOCHS_VARIANT.match(name)
+    return match["base"] if match and match["base"] in PRESETS else name
+
+
+def preset_order(name: str) -> tuple:
+    """Sort key of a preset: paper before cpu before smoke, each before its epochs variants
+    (by epochs), unknown names last."""
+    match = _EPOCHS_VARIANT.match(name)
+    epochs = int(match["epochs"]) if match and match["base"] in PRESETS else 0
+    return PRESET_RANK.get(base_preset(name), 9), epochs, name
 MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
 MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
 
@@ -319,7 +342,7 @@ def run_experiment(experiment: Experiment, preset: str, out_root: str = "results
 
 def collect_results(out_root: str) -> list[dict]:
     """Every finished ``OUT/<name>/<preset>/result.json`` (with ``dir`` added), sorted by
-    experiment name, then paper before cpu before smoke."""
+    experiment name, then paper before cpu before smoke (:func:`preset_order`)."""
     found = []
     if not os.path.isdir(out_root):
         return found
@@ -332,8 +355,7 @@ def collect_results(out_root: str) -> list[dict]:
             if os.path.exists(path):
                 result = read_json(path)
                 found.append({**result, "dir": os.path.join(base, sub)})
-    return sorted(found, key=lambda r: (r["experiment"], PRESET_RANK.get(r["preset"], 9),
-                                        r["dir"]))
+    return sorted(found, key=lambda r: (r["experiment"], preset_order(r["preset"]), r["dir"]))
 
 
 # ----------------------------------------------------------------------------- command line

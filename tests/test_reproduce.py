@@ -130,6 +130,26 @@ def test_bad_input_is_one_clear_error(capsys, tmp_path):
     assert not os.listdir(tmp_path)
 
 
+def test_report_lists_an_epochs_variant_with_its_preset(tmp_path):
+    """doom3d --epochs N writes preset <name>-e<N>: `--presets cpu` reports it after cpu."""
+    from experiments import doom3d, report
+
+    cpu = doom3d.PRESETS["cpu"]
+    for preset in (doom3d.with_epochs(cpu, 100), cpu, doom3d.with_epochs(cpu, 80)):
+        doom3d.write_report_files(preset, [], str(tmp_path))
+    foreign = dict(doom3d.PRESETS["smoke"].__dict__, name="mine-e5")  # not a known preset
+    doom3d.write_report_files(doom3d.Preset(**foreign), [], str(tmp_path))
+    assert report.main(["--out", str(tmp_path), "--presets", "cpu"]) == 0
+    text = (tmp_path / "REPORT.md").read_text()
+    dirs = re.findall(r"\| (3d-results/[\w-]+) \|", text)
+    assert dirs == ["3d-results/cpu", "3d-results/cpu-e80", "3d-results/cpu-e100"]
+    assert "preset `cpu-e80`" in text and "mine-e5" not in text
+    assert [rp.base_preset(n) for n in ("cpu", "cpu-e80", "paper-e3", "mine-e5", "cpu-e0",
+                                        "cpu-e")] == ["cpu", "cpu", "paper", "mine-e5",
+                                                      "cpu-e0", "cpu-e"]
+    assert rp.epochs_variant("cpu", 80) == "cpu-e80"
+
+
 # ----------------------------------------------------------------------------- pure helpers
 
 def test_top_n_curve_by_hand():
