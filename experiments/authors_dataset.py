@@ -6,7 +6,15 @@
 Runs their ``generate_dataset.py`` unmodified from a checkout of their repository (the
 public ``lileee/gated-path-planning-networks``), with numpy's global RNG seeded first (their
 code sets no seed), writing their layout (``arr_0..arr_8``, float64), which
-:func:`jgppn.data.load_dataset` reads. Their code is run, not copied; it needs only numpy.
+:func:`jgppn.data.load_dataset` reads. Their code is run, not copied. The generator itself uses
+only numpy, but the ``utils`` package it imports also imports torch, so run this with a Python
+that has both, e.g.::
+
+    python3 -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch==2.13.0 numpy
+    PYTHONPATH=. /tmp/torchenv/bin/python -m experiments.authors_dataset --repo ...
+
+(on these machines ``torch==2.13.0`` is the CPU build on local disk). A module their code
+needs and this Python lacks is one error naming it.
 """
 
 from __future__ import annotations
@@ -22,6 +30,15 @@ import numpy as np
 def default_name(mechanism: str, size: int, train: int, valid: int, test: int,
                  seed: int) -> str:
     return f"authors_{mechanism}_{size}x{size}_{train}_{valid}_{test}_seed{seed}.npz"
+
+
+def _forget_modules_under(root: str) -> None:
+    """Drop the modules imported from ``root`` (their ``utils`` package), so that they do not
+    shadow a later import of that name in this process."""
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None) or ""
+        if path and os.path.abspath(path).startswith(root + os.sep):
+            del sys.modules[name]
 
 
 def main(argv=None) -> int:
@@ -54,9 +71,16 @@ def main(argv=None) -> int:
     try:
         os.chdir(args.repo)
         runpy.run_path(script, run_name="__main__")
+    except ModuleNotFoundError as err:
+        hint = (" (their utils package imports it; pip install torch==2.13.0)"
+                if err.name == "torch" else "")
+        print(f"error: the authors' code needs the module {err.name!r}, which {sys.executable} "
+              f"lacks{hint}", file=sys.stderr)
+        return 2
     finally:
         os.chdir(cwd)
         sys.argv, sys.path[:] = saved_argv, saved_path
+        _forget_modules_under(os.path.abspath(args.repo))
     print(f"\nwrote {out}")
     return 0
 

@@ -99,3 +99,61 @@ def test_authors_dataset_missing_says_how_to_make_it(tmp_path, capsys):
     assert pc.main(["--cells", "vin-news-k20-f5-authorsdata", "--data-dir", str(tmp_path),
                     "--runs-dir", str(tmp_path / "runs"), "--results", str(tmp_path)]) == 2
     assert "python -m experiments.authors_dataset --repo" in capsys.readouterr().err
+
+
+FAKE_GENERATOR = '''
+import json, os, sys
+import numpy as np
+from utils.fake import DRAWS  # their script imports its own utils package from the checkout
+out = sys.argv[sys.argv.index("--output-path") + 1]
+np.savez(out, draws=np.random.rand(DRAWS))
+with open(out + ".json", "w") as handle:
+    json.dump({"argv": sys.argv, "cwd": os.getcwd()}, handle)
+'''
+
+
+def _fake_checkout(root, generator: str):
+    (root / "utils").mkdir(parents=True)
+    (root / "utils" / "__init__.py").write_text("")
+    (root / "utils" / "fake.py").write_text("DRAWS = 4\n")
+    (root / "generate_dataset.py").write_text(generator)
+    return root
+
+
+def test_authors_generator_runs_seeded_from_their_checkout(tmp_path):
+    import os
+    import sys
+
+    import numpy as np
+
+    from experiments import authors_dataset
+
+    repo = _fake_checkout(tmp_path / "theirs", FAKE_GENERATOR)
+    before = (list(sys.argv), list(sys.path), os.getcwd())
+    draws = {}
+    for run, seed in (("a", 7), ("b", 7), ("c", 8)):
+        out = tmp_path / f"{run}.npz"
+        assert authors_dataset.main(["--repo", str(repo), "--seed", str(seed), "--size", "9",
+                                     "--train-size", "10", "--out", str(out)]) == 0
+        draws[run] = np.load(out)["draws"]
+        assert (list(sys.argv), list(sys.path), os.getcwd()) == before
+    np.testing.assert_array_equal(draws["a"], draws["b"])  # the seed fixes their global RNG
+    assert not np.array_equal(draws["a"], draws["c"])
+    called = json.loads((tmp_path / "a.npz.json").read_text())
+    assert called["cwd"] == str(repo)
+    assert "utils" not in sys.modules  # their package does not linger in this process
+    assert os.path.basename(called["argv"][0]) == "generate_dataset.py"
+    assert called["argv"][1:] == ["--output-path", str(tmp_path / "a.npz"),
+                              "--mechanism", "news", "--maze-size", "9", "--train-size", "10",
+                              "--valid-size", "5000", "--test-size", "5000"]
+
+
+def test_authors_generator_errors_name_what_is_missing(tmp_path, capsys):
+    from experiments import authors_dataset
+
+    assert authors_dataset.main(["--repo", str(tmp_path)]) == 2
+    assert "generate_dataset.py not found" in capsys.readouterr().err
+    repo = _fake_checkout(tmp_path / "theirs", "import torch_not_installed_here\n")
+    assert authors_dataset.main(["--repo", str(repo), "--out", str(tmp_path / "x.npz")]) == 2
+    assert "needs the module 'torch_not_installed_here'" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
