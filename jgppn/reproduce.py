@@ -55,6 +55,8 @@ from jgppn.sweep_spec import SweepSpec
 
 PRESETS = ("smoke", "cpu", "paper")
 PRESET_RANK = {"paper": 0, "cpu": 1, "smoke": 2}
+MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
+MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
 _EPOCHS_VARIANT = re.compile(r"^(?P<base>.+)-e(?P<epochs>[1-9][0-9]*)$")
 
 
@@ -77,8 +79,6 @@ def preset_order(name: str) -> tuple:
     match = _EPOCHS_VARIANT.match(name)
     epochs = int(match["epochs"]) if match and match["base"] in PRESETS else 0
     return PRESET_RANK.get(base_preset(name), 9), epochs, name
-MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
-MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
 
 
 class ReproduceError(ValueError):
