@@ -9,7 +9,7 @@ same K, and writes one picture: a test maze (the one with the longest shortest p
 those value iteration with that K solves exactly, so that the mistakes shown are the
 planners' own), its optimal policy, each planner's policy with the states it does not solve
 optimally in red, and both validation curves. At this scale GPPN learns faster and ends
-well above VIN, as in the paper's Tables 3 and 6 (whose own runs are 15x15, 25k mazes,
+well above VIN, as in the paper's Tables 2 and 6 (whose own runs are 15x15, 25k mazes,
 l_h 150, 30 epochs: ``experiments.paper_cells``). Rerunning resumes the runs in ``--out``.
 """
 

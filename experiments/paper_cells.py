@@ -78,7 +78,7 @@ class Cell:
 # rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes) and the rest of Table 6.
 CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
-    Cell("vin", "news", 20, 5, 30, "Table 3/6 VIN NEWS at the paper's best (K, F)"),
+    Cell("vin", "news", 20, 5, 30, "Table 2/6 VIN NEWS at the paper's best (K, F)"),
     Cell("gppn", "moore", 30, 9, 8,
          "Table 6 GPPN Moore at the paper's best (K, F): F 7 and 9 tie at 98.8, 9 is bold"),
     Cell("gppn", "diffdrive", 30, 9, 8, "Table 6 GPPN DiffDrive at the paper's best (K, F)"),
@@ -88,8 +88,8 @@ CELLS = (
          data="authors"),
     Cell("vin", "news", 20, 5, 30, "Table 9 VIN lr 5e-3", lr=5e-3),
     Cell("vin", "news", 20, 5, 30, "Table 9 VIN lr 1e-2", lr=1e-2),
-    Cell("vin", "news", 5, 5, 30, "Table 2 VIN K=5 at F=5"),
-    Cell("vin", "news", 10, 5, 30, "Table 2 VIN K=10 at F=5"),
+    Cell("vin", "news", 5, 5, 30, "Table 3 VIN K=5 at F=5"),
+    Cell("vin", "news", 10, 5, 30, "Table 3 VIN K=10 at F=5"),
     Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN (l_h 75, l_q 300, F 3)",
          l_h=75, l_q=300),
     Cell("vin", "moore", 30, 5, 30, "Table 6 VIN Moore at the paper's best (K, F)"),

@@ -72,7 +72,7 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
 
 def paper_cells_section(root: str, tables=None) -> str:
     """Markdown of the paper-scale cells in ``root`` (``experiments.paper_cells``): one row
-    per cell, finished or still running, beside the paper's Table 3 cell (test %Opt after 30
+    per cell, finished or still running, beside the paper's Table 2 cell (test %Opt after 30
     epochs) and, at the paper's best (K, F), its Table 6 epochs to each validation %Opt."""
     if not os.path.isdir(root):
         return ""
@@ -118,7 +118,7 @@ def paper_cells_section(root: str, tables=None) -> str:
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
             "`python -m experiments.paper_cells`), on this 2-core CPU. Test %Opt / %Suc of "
             "the model selected on validation (finished cells only); paper test %Opt: its "
-            "Table 3 cell, after 30 epochs. The last four columns: epochs until validation "
+            "Table 2 cell, after 30 epochs. The last four columns: epochs until validation "
             "%Opt first reaches 50/75/90/95% (paper's Table 6 in parentheses, at its best "
             "(K, F) only; -- not reached in the epochs run). Hours: training epochs' wall "
             "time, evaluation excluded.\n\n" + table)

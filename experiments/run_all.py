@@ -3,7 +3,7 @@
     python -m experiments.run_all --preset smoke|cpu|paper [--out results] [--only a,b]
         [--skip a,b] [--seeds-beyond N] [--force]
 
-Order: Table 3 (K x F; its runs also give Tables 1, 2 and Figures 2, 3), Table 2, Table 1,
+Order: Table 2 (K x F; its runs also give Tables 1, 3 and Figures 2, 3), Table 3, Table 1,
 Table 5 (seed variance), Table 6 (learning speed), Table 7 (maze size), Table 4 (dataset
 size), Figure 2, Figure 3, Table 9 (learning rates), Table 10 (Hyper-VIN, value iteration),
 size generalisation, the 3D ViZDoom table (``experiments.doom3d``: its rendered datasets

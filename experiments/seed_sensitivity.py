@@ -5,7 +5,7 @@
 
 For every model and K, all seeds train as one vmapped program (one group of a
 :class:`jgppn.sweep_spec.SweepSpec`, in ``DIR/<model>-k<K>-f<F>/``, resumable with
-``--resume``). F defaults to the paper's best F for that model, K and mechanism (Table 3,
+``--resume``). F defaults to the paper's best F for that model, K and mechanism (Table 2,
 ``table:2d-varying-k-f``), or set it with ``--fs 5`` / ``--fs vin=5,gppn=9``. Prints the mean
 and sample std over seeds of the final-epoch train and validation %Opt (what Table 5
 reports) and of the selected model's test %Opt, next to the paper's numbers, and writes

@@ -6,7 +6,7 @@ For each model and mechanism the (K, F) settings of the K x F sweep are ranked b
 %Opt (or %Suc; mean over seeds) and the curve is the mean of the n best against n. A flat,
 high curve means good results do not hang on one lucky setting. Settings whose runs all
 diverged are left out (so a curve can be shorter). The paper's %Opt curve is computed from
-its Table 3 the same way and drawn dashed (its Table 3 has no %Suc per cell).
+its Table 2 the same way and drawn dashed (its Table 2 has no %Suc per cell).
 
 Presets: those of ``experiments.varying_k_f`` (shared sweep; ``cpu``: 9 settings per model).
 """
@@ -56,7 +56,7 @@ def render(outcome, plan, tables):
     fig.suptitle(f"Hyperparameter sensitivity ({outcome.preset} preset)", fontsize=10)
     fig.tight_layout()
     body = ("Mean of the top-n settings: n = 1, 2, 3 and all settings, ours and the paper's "
-            "(from its Table 3).\n\n" + rp.markdown_table(
+            "(from its Table 2).\n\n" + rp.markdown_table(
                 ["mechanism", "model", "metric", "settings", "ours n=1/2/3", "ours all",
                  "paper n=1/2/3", "paper all"], lines))
     text = rp.document("Figure 2: hyperparameter sensitivity", outcome.preset, plan.note, body,

@@ -23,7 +23,7 @@ from jgppn import reproduce as rp
 
 
 def best_per(outcome, plan, tables, varied: str, table: str, other: str):
-    """Rows of Tables 1 / 2: per (mechanism, model, ``varied``) the best ``other`` by val."""
+    """Rows of Tables 1 / 3: per (mechanism, model, ``varied``) the best ``other`` by val."""
     best = rp.select_best(rp.kf_entries(outcome), ("mechanism", "model", varied))
     lines, cells = [], []
     key = varied.upper()
@@ -45,7 +45,7 @@ def best_per(outcome, plan, tables, varied: str, table: str, other: str):
 
 
 def best_per_render(title: str, table: str, varied: str, other: str):
-    """The render of Table 1 (varied F, best K) or Table 2 (varied K, best F)."""
+    """The render of Table 1 (varied F, best K) or Table 3 (varied K, best F)."""
 
     def render(outcome, plan, tables):
         body, cells = best_per(outcome, plan, tables, varied, table, other)
@@ -57,10 +57,10 @@ def best_per_render(title: str, table: str, varied: str, other: str):
 
 
 def best_per_experiment(varied: str) -> rp.Experiment:
-    """Table 1 (``varied="f"``: each F at its best K) or Table 2 (``"k"``: each K at its best
+    """Table 1 (``varied="f"``: each F at its best K) or Table 3 (``"k"``: each K at its best
     F), both read from the shared K x F sweep."""
     other = "k" if varied == "f" else "f"
-    number, name, best = 1 if varied == "f" else 2, varied.upper(), other.upper()
+    number, name, best = 1 if varied == "f" else 3, varied.upper(), other.upper()
     render = best_per_render(f"Table {number}: varying {name} (best {best} per {name})",
                              f"table:2d-varying-{varied}", varied, other)
     return rp.Experiment(f"2d-varying-{varied}", f"Table {number}: varying {name}", rp.kf_plan,

@@ -1,4 +1,4 @@
-"""Table 2 (table:2d-varying-k): test %Opt / %Suc per iteration count K at the best F per K.
+"""Table 3 (table:2d-varying-k): test %Opt / %Suc per iteration count K at the best F per K.
 
     python -m experiments.varying_k --preset smoke|cpu|paper [--out results]
 

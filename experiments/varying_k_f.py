@@ -1,4 +1,4 @@
-"""Table 3 (table:2d-varying-k-f): test %Opt for every (K, F), VIN and GPPN.
+"""Table 2 (table:2d-varying-k-f): test %Opt for every (K, F), VIN and GPPN.
 
     python -m experiments.varying_k_f --preset smoke|cpu|paper [--out results]
 
@@ -50,12 +50,12 @@ def render(outcome, plan, tables):
                 lines.append(row)
         body.append(f"## {rp.MECHANISM_NAMES[mechanism]}\n\nTest %Opt: ours (paper).\n\n"
                     + rp.markdown_table(["model", "K", *(f"F={f}" for f in fs)], lines))
-    text = rp.document("Table 3: varying K and F", outcome.preset, plan.note, "\n".join(body),
+    text = rp.document("Table 2: varying K and F", outcome.preset, plan.note, "\n".join(body),
                        outcome=outcome)
     return rp.Rendered(text, cells)
 
 
-EXPERIMENT = rp.Experiment("2d-varying-k-f", "Table 3: varying K and F", rp.kf_plan, render)
+EXPERIMENT = rp.Experiment("2d-varying-k-f", "Table 2: varying K and F", rp.kf_plan, render)
 
 
 def main(argv=None) -> int:

@@ -119,7 +119,7 @@ def paper_value(tables: Mapping, key: str, metric: str = "opt", **match) -> floa
 
 
 def paper_best_kf(tables: Mapping, model: str, mechanism: str) -> tuple[int, int]:
-    """The paper's best (K, F) for ``model`` and ``mechanism`` (Table 3's bold cell)."""
+    """The paper's best (K, F) for ``model`` and ``mechanism`` (Table 2's bold cell)."""
     rows = [r for r in paper_rows(tables, "table:2d-varying-k-f", model=model,
                                   mechanism=mechanism) if r.get("opt") is not None]
     if not rows:
@@ -147,7 +147,7 @@ class Scale:
     mechanisms: tuple[str, ...] = ("news", "moore", "diffdrive")
     ks: tuple[int, ...] = (5, 10, 15, 20, 30)
     fs: tuple[int, ...] = (3, 5, 7, 9, 11)
-    # best (K, F) per model at this scale; None: the paper's best per mechanism (Table 3)
+    # best (K, F) per model at this scale; None: the paper's best per mechanism (Table 2)
     best: Mapping[str, tuple[int, int]] | None = None
 
     def best_kf(self, tables: Mapping, model: str, mechanism: str) -> tuple[int, int]:
@@ -210,7 +210,7 @@ def make_spec(scale: Scale, name: str, **changes) -> SweepSpec:
 
 
 def kf_grid_specs(scale: Scale, models: Sequence[str] = ("vin", "gppn")) -> tuple:
-    """Table 3's sweep: every (K, F) of the scale's grid, per mechanism and model."""
+    """Table 2's sweep: every (K, F) of the scale's grid, per mechanism and model."""
     return tuple(make_spec(scale, f"kf-{mechanism}-{model}", models=[model],
                            mechanisms=[mechanism], ks=list(scale.ks), fs=list(scale.fs))
                  for mechanism in scale.mechanisms for model in models)
@@ -445,7 +445,7 @@ BEST_NOTES = {
     "cpu": CPU_NOTE,
     "paper": "paper preset: the paper's setting: 15x15, 25k/5k/5k mazes, 30 epochs, lr 1e-3, "
              "l_h 150 / l_q 600, all three mechanisms, each model at the paper's best (K, F) "
-             "per mechanism (Table 3's bold cells).",
+             "per mechanism (Table 2's bold cells).",
 }
 
 

@@ -66,10 +66,10 @@ def test_publish_and_the_report_section(tmp_path):
     text = report.paper_cells_section(str(tmp_path / "results"))
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
-    # GPPN NEWS K=20 F=11: Table 3 says 99.2; Table 6 says 1/1/3/5 epochs
+    # GPPN NEWS K=20 F=11: Table 2 says 99.2; Table 6 says 1/1/3/5 epochs
     assert rows["gppn-news-k20-f11"] == ["done 2/2", "1.0", "93.0", "95.0 / 96.0", "99.2",
                                          "1 (1)", "1 (1)", "2 (3)", "-- (5)"]
-    # VIN NEWS K=20 F=5: Table 3 93.9; Table 6 1/6/17/-- (never reached)
+    # VIN NEWS K=20 F=5: Table 2 93.9; Table 6 1/6/17/-- (never reached)
     assert rows["vin-news-k20-f5"] == ["running 1/30", "0.5", "40.0", "--", "93.9",
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
 
