@@ -66,19 +66,26 @@ def epochs_variant(preset: str, epochs: int) -> str:
     return f"{preset}-e{epochs}"
 
 
+def _split_variant(name: str) -> tuple[str, int]:
+    """``(preset, epochs)`` of an epochs variant ``P-e<N>`` of a known preset, else
+    ``(name, 0)``."""
+    match = _EPOCHS_VARIANT.match(name)
+    if match and match["base"] in PRESETS:
+        return match["base"], int(match["epochs"])
+    return name, 0
+
+
 def base_preset(name: str) -> str:
     """The preset that ``name`` belongs to: ``name`` itself, or ``P`` for an epochs variant
     ``P-e<N>`` of a known preset ``P`` (so that reports list the variant with its preset)."""
-    match = _EPOCHS_VARIANT.match(name)
-    return match["base"] if match and match["base"] in PRESETS else name
+    return _split_variant(name)[0]
 
 
 def preset_order(name: str) -> tuple:
     """Sort key of a preset: paper before cpu before smoke, each before its epochs variants
     (by epochs), unknown names last."""
-    match = _EPOCHS_VARIANT.match(name)
-    epochs = int(match["epochs"]) if match and match["base"] in PRESETS else 0
-    return PRESET_RANK.get(base_preset(name), 9), epochs, name
+    base, epochs = _split_variant(name)
+    return PRESET_RANK.get(base, 9), epochs, name
 
 
 class ReproduceError(ValueError):
