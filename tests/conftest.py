@@ -1,15 +1,18 @@
 """Fixtures shared by the training and sweep tests: one tiny 7x7 NEWS dataset.
 
-Fast compiles are opt-in. ``JGPPN_TEST_FAST_COMPILE=1`` compiles the tests with
-``--xla_backend_optimization_level=0`` and LLVM's expensive passes off. On the CPU, LLVM's
-optimisation of the suite's tiny programs costs more than they ever run. The flags are
-appended to any ``XLA_FLAGS`` already set, before JAX starts its backend, and xdist's workers
+The tests compile with ``--xla_backend_optimization_level=0`` by default. On the CPU, XLA's
+LLVM optimisation of the suite's tiny programs costs more than they ever run (about half of
+the suite's CPU time; measured in experiments/PERFORMANCE.md). ``JGPPN_TEST_FAST_COMPILE=0``
+compiles at XLA's default level instead, as users' programs do; ``JGPPN_TEST_FAST_COMPILE=2``
+also turns LLVM's expensive passes off. The flags are appended to any ``XLA_FLAGS`` already
+set (a level already named there is kept), before JAX starts its backend, and xdist's workers
 and subprocesses started with this environment inherit them.
 
-They are not the default: with both flags set for every program, XLA's CPU compiler
-segfaulted in 2 of 3 whole-suite runs on 2 cores (one pytest worker each time, in
-``backend_compile_and_load``, during tests/test_training.py), and no run crashed without
-them. ``tests.test_models`` still asks for level 0 on its own programs, as it did before.
+The LLVM flag is not in the default: with it and level 0 together for every program, XLA's
+CPU compiler segfaulted in 2 of 3 whole-suite runs on 2 cores (one pytest worker each time,
+in ``backend_compile_and_load``, during tests/test_training.py); level 0 alone ran the whole
+suite without a crash every time it was tried. ``tests.test_models`` asks for level 0 on its
+own programs too, so that it keeps it under ``JGPPN_TEST_FAST_COMPILE=0``.
 
 Compiled programs are shared through JAX's persistent compilation cache, on by default. Many
 tests build the same tiny programs again (each ``make_train`` or CLI subprocess traces fresh
@@ -26,15 +29,18 @@ import os
 import shutil
 import tempfile
 
-FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",
-                      "--xla_llvm_disable_expensive_passes=true")
+OPTIMISATION_LEVEL_0 = "--xla_backend_optimization_level=0"
+LLVM_CHEAP_PASSES = "--xla_llvm_disable_expensive_passes=true"
 
 
 def _fast_compile_flags() -> None:
-    if os.environ.get("JGPPN_TEST_FAST_COMPILE", "") in ("", "0"):
-        return
+    setting = os.environ.get("JGPPN_TEST_FAST_COMPILE", "1")
+    if setting not in ("0", "1", "2"):
+        raise ValueError(f"JGPPN_TEST_FAST_COMPILE must be 0, 1 or 2, got {setting!r}")
+    wanted = {"0": (), "1": (OPTIMISATION_LEVEL_0,),
+              "2": (OPTIMISATION_LEVEL_0, LLVM_CHEAP_PASSES)}[setting]
     flags = os.environ.get("XLA_FLAGS", "")
-    extra = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in flags]
+    extra = [f for f in wanted if f.split("=")[0] not in flags]
     if extra:
         os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
 
