@@ -47,7 +47,8 @@ QUICKSTART = [
 # jgppn quick start
 
 Mazes and their exact solutions for each transition mechanism, then VIN and GPPN trained
-for a few epochs, their predicted policies, and the %Opt / %Suc table.""",
+for a few epochs, their predicted policies and the %Opt / %Suc table; last, the planners that
+ship with jgppn, trained at the paper's scale, on new 15x15 mazes.""",
              "from jgppn.notebook import longest_path_maze, notebook_scale, train_planners"),
     new_markdown_cell("""\
 ## Mazes, exact distances and optimal policies
@@ -110,6 +111,37 @@ for name, a in policies.items():
 print(f"test split: {len(test)} mazes, {scale.size}x{scale.size}, trained on "
       f"{len(dataset.train)} for {scale.epochs} epochs")
 print(plot.markdown_table(["policy", "%Opt", "%Suc"], rows))"""),
+    new_markdown_cell("""\
+## Planners trained at the paper's scale, shipped with jgppn
+
+No training needed: `jgppn.pretrained(name)` loads a planner trained at the paper's settings
+(15x15 NEWS, 25k mazes, l_h 150 / l_q 600, RMSprop 1e-3) on this project's CPU. Here they plan
+on new 15x15 mazes (a dataset seed none of them saw), beside value iteration with the same K,
+whatever the notebook's scale; `jgppn.pretrained_info(name)` has how each was trained. A
+learned planner can beat value iteration run for the same K: an F x F recurrent kernel
+carries the value (F - 1) / 2 cells an iteration, value iteration's one."""),
+    new_code_cell("""\
+fresh = jgppn.build_dataset(7, "news", 15, 0, 0, min(scale.test, 500), progress=False).test
+shipped, ks = {}, set()
+for name in jgppn.pretrained_names():
+    config, params = jgppn.pretrained(name)
+    logits = jgppn.make_planner(config).apply({"params": params}, fresh.mazes, fresh.goal_maps)
+    shipped[f"{name} (K={config.k}, F={config.f})"] = jgppn.actions_from_logits(logits)
+    ks.add(config.k)
+exact = {f"value iteration (K={k})": jgppn.value_iteration_actions(
+    "news", fresh.mazes, fresh.goal_maps, num_iterations=k) for k in sorted(ks)}
+rows = []
+for label, a in {**shipped, **exact}.items():
+    metrics = jgppn.policy_metrics("news", fresh.mazes, fresh.goal_maps, a)
+    rows.append([label, f"{100 * float(metrics.optimal.mean()):.1f}",
+                 f"{100 * float(metrics.success.mean()):.1f}"])
+print(f"{len(fresh)} new 15x15 NEWS mazes")
+print(plot.markdown_table(["policy", "%Opt", "%Suc"], rows))
+i = longest_path_maze("news", fresh.mazes, fresh.goal_maps)
+fig, axes = plot._pyplot().subplots(1, len(shipped), figsize=(4.5 * len(shipped), 4.5))
+for ax, (name, a) in zip(axes, shipped.items(), strict=True):
+    plot.draw_policy_errors(fresh.mazes[i], fresh.goal_maps[i], a[i], "news", ax=ax, title=name)
+fig.tight_layout()"""),
 ]
 
 SEEDS = [

@@ -21,12 +21,15 @@ NOTEBOOKS = os.path.join(ROOT, "notebooks")
 # notebook -> strings its outputs must contain (the tables and figures it exists for)
 EXPECTED = {
     "quickstart.ipynb": ["| policy | %Opt | %Suc |", "| VIN |", "| GPPN |",
-                         "value iteration"],
+                         "value iteration", "new 15x15 NEWS mazes",
+                         "| gppn-news-15 (K=20, F=11) |",
+                         "| vin-news-15-k10 (K=10, F=5) |", "| value iteration (K=10) |",
+                         "| value iteration (K=20) |"],
     "inside_the_planner.ipynb": ["VIN K=5", "GPPN K=5"],
     "seed_sensitivity.ipynb": ["3 seeds in one program", "| model | K | seeds ok |",
                                "| VIN | 5 | 3/3 |", "| GPPN | 5 | 3/3 |", "paper val"],
 }
-FIGURES = {"quickstart.ipynb": 3, "inside_the_planner.ipynb": 5, "seed_sensitivity.ipynb": 1}
+FIGURES = {"quickstart.ipynb": 4, "inside_the_planner.ipynb": 5, "seed_sensitivity.ipynb": 1}
 
 
 def test_notebook_scale_reads_the_environment_mapping():
