@@ -12,9 +12,12 @@ smoke. A preset trained for another epoch budget (``cpu-e80``, from ``experiment
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import sys
+
+import numpy as np
 
 from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
@@ -79,7 +82,7 @@ def paper_cells_section(root: str, tables=None) -> str:
     from jgppn.fileio import read_json, read_jsonl
 
     tables = rp.load_paper_tables() if tables is None else tables
-    rows = []
+    rows, finished = [], []
     for name in sorted(os.listdir(root)):
         history_path = os.path.join(root, name, "history.jsonl")
         if not os.path.exists(history_path):
@@ -108,11 +111,14 @@ def paper_cells_section(root: str, tables=None) -> str:
                 if summary else "--")
         rows.append([name, status, f"{hours:.1f}", f"{100 * max(curve):.1f}", test,
                      rp.fmt(paper_opt), *reach])
+        if summary:
+            finished.append((name, config, summary, curve))
     if not rows:
         return ""
     table = rp.markdown_table(
         ["cell", "epochs", "hours", "best val %Opt", "test %Opt / %Suc", "paper test %Opt",
          "50%", "75%", "90%", "95%"], rows)
+    spread = seed_spread_section(finished, tables) if finished else ""
     return ("## Paper-scale cells\n\n"
             "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes, l_h 150, "
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
@@ -121,7 +127,49 @@ def paper_cells_section(root: str, tables=None) -> str:
             "Table 2 cell, after 30 epochs. The last four columns: epochs until validation "
             "%Opt first reaches 50/75/90/95% (paper's Table 6 in parentheses, at its best "
             "(K, F) only; -- not reached in the epochs run). Hours: training epochs' wall "
-            "time, evaluation excluded.\n\n" + table)
+            "time, evaluation excluded.\n\n" + table + spread)
+
+
+def _same_but_seed(config: dict) -> str:
+    """The settings of a cell's ``config.json`` record, less its training seed and paths."""
+    data = os.path.basename(config.get("data") or "")
+    return json.dumps({**{k: v for k, v in config.items() if k not in ("seed", "data")},
+                       "data": data}, sort_keys=True)
+
+
+def seed_spread_section(finished: list, tables) -> str:
+    """Markdown of the finished paper-scale cells that differ only in their training seed:
+    test %Opt per seed, then mean and standard deviation over the seeds; ``finished`` holds
+    (name, config record, summary, validation %Opt curve) per finished cell."""
+    groups: dict[str, list] = {}
+    for cell in finished:
+        groups.setdefault(_same_but_seed(cell[1]), []).append(cell)
+    rows = []
+    for cells in groups.values():
+        if len(cells) < 2:
+            continue
+        cells = sorted(cells, key=lambda c: c[1]["seed"])
+        test = np.array([100 * c[2]["test_opt"] for c in cells])
+        val = np.array([100 * max(c[3]) for c in cells])
+        planner = cells[0][1]["config"]["planner"]
+        paper = rp.paper_rows(tables, "table:variance", model=planner["model"].upper(),
+                              mechanism=cells[0][1]["mechanism"], K=planner["k"], split="val")
+        paper_text = (f"{rp.fmt(paper[0]['opt_mean'])} ± {rp.fmt(paper[0]['opt_std'])}"
+                      if len(paper) == 1 else "--")
+        rows.append([", ".join(c[0] for c in cells), ", ".join(str(c[1]["seed"]) for c in cells),
+                     " / ".join(f"{v:.1f}" for v in test),
+                     f"{test.mean():.1f} ± {test.std(ddof=1):.1f}",
+                     f"{val.mean():.1f} ± {val.std(ddof=1):.1f}", paper_text])
+    if not rows:
+        return ""
+    return ("\n\n### Seed spread\n\nFinished cells that differ only in their training seed "
+            "(the same dataset, settings and epochs): test %Opt per seed, then the mean ± "
+            "standard deviation over the seeds (ddof 1) of test %Opt and of the best "
+            "validation %Opt. The paper's Table 5 gives validation %Opt over 3 runs at its "
+            "best F for that K, trained on 100k mazes: a different dataset size, for the "
+            "size of the spread only.\n\n" + rp.markdown_table(
+                ["cells", "seeds", "test %Opt per seed", "test %Opt", "best val %Opt",
+                 "paper Table 5 val %Opt (100k)"], rows))
 
 
 def write_report(out: str, presets=rp.PRESETS, path: str | None = None) -> str:

@@ -37,11 +37,13 @@ def test_unknown_cell_is_named(capsys):
     assert "unknown cells ['gppn-news-k99-f1']" in capsys.readouterr().err
 
 
-def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3):
+def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0,
+               data="/somewhere/news_15x15_25000_5000_5000_seed0.npz"):
     run = root / "run" / name
     run.mkdir(parents=True)
     record = {"config": {"planner": planner, "epochs": epochs}, "hparams": {
-        "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15}
+        "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15, "seed": seed,
+        "data": data}
     (run / "config.json").write_text(json.dumps(record))
     (run / "history.jsonl").write_text("".join(
         json.dumps({"epoch": i + 1, "val_opt": v, "wall_seconds": 1800.0}) + "\n"
@@ -72,6 +74,32 @@ def test_publish_and_the_report_section(tmp_path):
     # VIN NEWS K=20 F=5: Table 2 93.9; Table 6 1/6/17/-- (never reached)
     assert rows["vin-news-k20-f5"] == ["running 1/30", "0.5", "40.0", "--", "93.9",
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
+
+
+def test_cells_that_differ_only_in_seed_get_a_spread_row(tmp_path):
+    vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
+    for name, seed, curve, test_opt, data in [
+            ("vin-news-k20-f5", 0, [0.8, 0.89], 0.90, "/a/news_15x15_25000_5000_5000_seed0.npz"),
+            ("vin-news-k20-f5-seed1", 1, [0.85, 0.84], 0.86,
+             "/b/news_15x15_25000_5000_5000_seed0.npz"),  # another checkout, the same file
+            ("vin-news-k20-f5-seed2", 2, [0.87], 0.88, "/a/news_15x15_25000_5000_5000_seed0.npz"),
+    ]:
+        _fake_cell(tmp_path, name, vin, 30, curve, {"test_opt": test_opt, "test_suc": 0.9},
+                   seed=seed, data=data)
+    # not in the group: another learning rate, another dataset, one still running
+    _fake_cell(tmp_path, "vin-news-k20-f5-lr0.01-seed1", vin, 30, [0.1],
+               {"test_opt": 0.03, "test_suc": 0.03}, lr=1e-2, seed=1)
+    _fake_cell(tmp_path, "vin-news-k20-f5-seed3-authorsdata", vin, 30, [0.5],
+               {"test_opt": 0.5, "test_suc": 0.5}, seed=3, data="/a/authors_news.npz")
+    _fake_cell(tmp_path, "vin-news-k20-f5-seed4", vin, 30, [0.2], seed=4)
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    spread = text[text.index("### Seed spread"):]
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in spread.splitlines()
+            if line.startswith("| vin")]
+    # test 90 / 86 / 88: mean 88, sample std 2; best validation 89 / 85 / 87: 87 +- 2;
+    # the paper's Table 5, VIN NEWS K=20, validation: 94.3 +- 0.8
+    assert rows == [["vin-news-k20-f5, vin-news-k20-f5-seed1, vin-news-k20-f5-seed2", "0, 1, 2",
+                     "90.0 / 86.0 / 88.0", "88.0 ± 2.0", "87.0 ± 2.0", "94.3 ± 0.8"]]
 
 
 def test_reduced_presets_are_labelled_in_the_report(tmp_path):
