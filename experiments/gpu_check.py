@@ -15,16 +15,21 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    peak memory, and GPPN once more with the drivers' in-epoch progress callback.
 3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweep` programs) against
    the single run: the summed rate over the single run's (target: 8 seeds >= 4x).
-4. ``paper_run``: GPPN on 15x15 NEWS, 25k/5k/5k mazes, K=20, F=11, 30 epochs, through
-   :func:`jgppn.run.fit`, for as many epochs as the budget leaves; the full run's time is
-   extrapolated (and labelled so) when it does not fit.
+4. ``paper_run``: one paper-scale cell of :mod:`experiments.paper_cells` (``--cell``; by
+   default ``gppn-moore-k30-f9``, the first cell that a 2-core CPU cannot finish within one
+   session), at exactly that cell's settings, through :func:`jgppn.run.fit`, for as many
+   epochs as the budget leaves; the full run's time is extrapolated (and labelled so) when it
+   does not fit.
 
 Results go to ``--out/<device-name>/check.json`` and ``check.md``, rewritten after every row,
-so a killed run still leaves what it measured; the paper run's ``config.json``,
-``history.jsonl`` and ``summary.json`` go to ``--out/<device-name>/paper_run/`` (checkpoints
-stay under ``--runs-dir``). Each step is skipped when the budget left is below its estimate,
-and a timer ends the process at the budget whatever it is doing. ``--dry-run`` runs every
-code path at tiny sizes on the CPU (under a minute; what the tests run).
+so a killed run still leaves what it measured; the cell's ``config.json``, ``history.jsonl``
+and (once it finishes) ``summary.json`` go to ``--out/<device-name>/paper-cells/<cell>/``,
+the layout of ``results_cpu/paper-cells/`` (checkpoints stay under ``--runs-dir``). A cell
+the budget cut short resumes from ``--runs-dir`` while the machine is still warm:
+``--skip train,sweep --budget-s S`` gives it the rest of the device time. Each step is
+skipped when the budget left is below its estimate, and a timer ends the process at the
+budget whatever it is doing. ``--dry-run`` runs every code path at tiny sizes on the CPU
+(under a minute; what the tests run).
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ import time
 import jax
 import numpy as np
 
+from experiments.paper_cells import CELLS_BY_NAME, Cell, publish
 from jgppn.data import build_dataset
 from jgppn.fileio import atomic_open
 from jgppn.models import PlannerConfig
@@ -73,7 +79,7 @@ PAPER = Sizes(
               "gppn": dict(model="gppn", k=20, f=9),
               "hypervin": dict(model="hypervin", k=20, f=3, l_h=75, l_q=300)},
     sweep_runs=(1, 8, 64), sweep_batches=4,
-    run=dict(train=25000, valid=5000, test=5000, k=20, f=11, epochs=30, l_h=150),
+    run=dict(train=25000, valid=5000, test=5000),  # the cell's own planner and epochs
     budget_s=540.0)
 DRY = Sizes(
     maze=7, batch=4, bench_batches=2, eval_mazes=8, repeats=1,
@@ -81,8 +87,10 @@ DRY = Sizes(
               "gppn": dict(model="gppn", k=3, f=3, l_h=4),
               "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2)},
     sweep_runs=(1, 2), sweep_batches=1,
-    run=dict(train=16, valid=8, test=8, k=3, f=3, epochs=2, l_h=4),
+    run=dict(train=16, valid=8, test=8, k=3, f=3, l_h=4, l_q=4, epochs=2, batch_size=4),
     budget_s=600.0)
+# The first paper cell that this project's 2-core CPU machines cannot finish in one session.
+DEFAULT_CELL = "gppn-moore-k30-f9"
 
 
 def device_name() -> str:
@@ -280,21 +288,25 @@ def _seconds(call) -> float:
 
 
 def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
-                    runs_dir: str) -> None:
-    from experiments.paper_cells import publish
-
+                    runs_dir: str, cell: Cell | None = None) -> None:
+    """Train ``cell`` (default :data:`DEFAULT_CELL`) at its settings; the dry run keeps the
+    cell's model and kernel and shrinks the planner, the dataset and the epochs."""
+    cell = cell or CELLS_BY_NAME[DEFAULT_CELL]
     s = sizes.run
     if budget.left() < 30:
-        rec.add("paper_run", {"skipped": "budget"})
+        rec.add("paper_run", {"cell": cell.name, "skipped": "budget"})
         return
+    base = cell.train_config()
+    planner = dataclasses.replace(
+        base.planner, **{key: s[key] for key in ("k", "f", "l_h", "l_q") if key in s})
+    config = dataclasses.replace(base, planner=planner, epochs=s.get("epochs", cell.epochs),
+                                 batch_size=s.get("batch_size", base.batch_size))
     tic = time.perf_counter()
-    dataset = build_dataset(0, "news", sizes.maze, s["train"], s["valid"], s["test"],
-                            progress=False)
+    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, s["train"],
+                            s["valid"], s["test"], progress=False)
     build_s = time.perf_counter() - tic
-    planner = PlannerConfig(model="gppn", mechanism="news", k=s["k"], f=s["f"], l_h=s["l_h"])
-    config = TrainConfig(planner=planner, epochs=s["epochs"], batch_size=sizes.batch)
-    run_dir = os.path.join(runs_dir, f"gppn-news-k{s['k']}-f{s['f']}")
-    results = os.path.join(out_dir, "paper_run")
+    run_dir = os.path.join(runs_dir, cell.name)
+    results = os.path.join(out_dir, "paper-cells", cell.name)
     walls: list[float] = []
 
     def on_epoch(epoch, row):
@@ -308,20 +320,21 @@ def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
         return budget.left() < 1.3 * max(walls) + 20
 
     tic = time.perf_counter()
-    summary = fit(config, dataset, 0, run_dir, resume=os.path.exists(
+    summary = fit(config, dataset, cell.seed, run_dir, cell.hparams(), resume=os.path.exists(
         os.path.join(run_dir, "config.json")), progress=False, on_epoch=on_epoch, stop=stop)
     publish(run_dir, results)
     total = time.perf_counter() - tic
-    done = summary["epochs_done"]
+    done, epochs = summary["epochs_done"], config.epochs
     per_epoch = float(np.mean(walls)) if walls else float("nan")
     rec.add("paper_run", {
-        "epochs_done": done, "epochs": s["epochs"], "dataset_build_s": round(build_s, 1),
+        "cell": cell.name, "epochs_done": done, "epochs": epochs,
+        "dataset_build_s": round(build_s, 1),
         "compile_s": round(summary["compile_seconds"], 1), "epoch_s": round(per_epoch, 1),
         "wall_s": round(total, 1), "best_val_opt": summary.get("best_val_opt"),
         "test_opt": summary.get("test_opt"), "test_suc": summary.get("test_suc"),
-        "full_run_s" + ("" if done == s["epochs"] else "_extrapolated"):
-            round(total if done == s["epochs"] else
-                  summary["compile_seconds"] + s["epochs"] * per_epoch, 1)})
+        "full_run_s" + ("" if done == epochs else "_extrapolated"):
+            round(total if done == epochs else
+                  summary["compile_seconds"] + epochs * per_epoch, 1)})
 
 
 def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:
@@ -350,7 +363,17 @@ def main(argv=None) -> int:
     parser.add_argument("--dry-run", action="store_true",
                         help="every code path at tiny sizes on the CPU")
     parser.add_argument("--skip", default="", help="comma list of sections to leave out")
+    parser.add_argument("--cell", default=DEFAULT_CELL,
+                        help=f"the paper cell the paper_run trains (default {DEFAULT_CELL}; "
+                             "see python -m experiments.paper_cells --list)")
     args = parser.parse_args(argv)
+    cell = CELLS_BY_NAME.get(args.cell)
+    if cell is None:
+        parser.error(f"--cell: unknown cell {args.cell!r}; see python -m "
+                     "experiments.paper_cells --list")
+    if cell.data != "jgppn":
+        parser.error(f"--cell {args.cell}: its dataset comes from the authors' generator, "
+                     "which the device image cannot run; pick a cell on jgppn's data")
     sizes = DRY if args.dry_run else PAPER
     budget_s = sizes.budget_s if args.budget_s is None else args.budget_s
     if budget_s <= 0:
@@ -378,7 +401,7 @@ def main(argv=None) -> int:
     if "sweep" not in skip:
         check_sweep(rec, sizes, budget, reserve=0.4 * budget_s)
     if "paper_run" not in skip:
-        check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name))
+        check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name), cell)
     timer.cancel()
     rec.finish("finished")
     print(markdown(rec.data))

@@ -9,7 +9,7 @@ import sys
 import jax
 import pytest
 
-from experiments import gpu_check
+from experiments import gpu_check, paper_cells
 
 
 @pytest.fixture(scope="module")
@@ -44,14 +44,23 @@ def test_dry_run_measures_every_section(dry_run):
     assert sweep[0]["summed_over_single"] == 1.0
     assert all(r["mazes_s_summed"] > 0 for r in sweep)
     run = sections["paper_run"][0]
+    assert run["cell"] == gpu_check.DEFAULT_CELL
     assert run["epochs_done"] == run["epochs"] == gpu_check.DRY.run["epochs"]
     assert 0 <= run["test_opt"] <= 1 and "full_run_s" in run
     assert len(sections["paper_run_epochs"]) == run["epochs"]
-    # the paper run's files, as experiments.train writes them, without checkpoints
-    files = sorted(os.listdir(out_dir / "paper_run"))
+    # the cell's files, in the layout of results_cpu/paper-cells/, without checkpoints
+    cell_dir = out_dir / "paper-cells" / gpu_check.DEFAULT_CELL
+    files = sorted(os.listdir(cell_dir))
     assert files == ["config.json", "history.jsonl", "summary.json"]
-    history = (out_dir / "paper_run" / "history.jsonl").read_text().splitlines()
+    history = (cell_dir / "history.jsonl").read_text().splitlines()
     assert len(history) == run["epochs"]
+    # the cell's own kernel, seed and optimizer; only the sizes shrink in the dry run
+    cell = paper_cells.CELLS_BY_NAME[gpu_check.DEFAULT_CELL]
+    config = json.loads((cell_dir / "config.json").read_text())
+    assert (config["mechanism"], config["seed"]) == (cell.mechanism, cell.seed)
+    assert config["config"]["planner"]["model"] == cell.model
+    assert config["config"]["optimizer"] == "rmsprop"
+    assert config["hparams"]["learning_rate"] == pytest.approx(cell.lr)
     text = (out_dir / "check.md").read_text()
     assert "## train" in text and "## sweep" in text and "## paper_run" in text
 
@@ -100,6 +109,8 @@ def test_device_name_is_a_file_name(monkeypatch):
 @pytest.mark.parametrize("argv, message", [
     (["--dry-run", "--budget-s", "0"], "--budget-s must be positive"),
     (["--dry-run", "--skip", "bogus"], "unknown sections"),
+    (["--dry-run", "--cell", "gppn-news-k99-f1"], "unknown cell 'gppn-news-k99-f1'"),
+    (["--dry-run", "--cell", "vin-news-k20-f5-authorsdata"], "authors' generator"),
 ])
 def test_bad_arguments_name_the_value(argv, message, capsys):
     with pytest.raises(SystemExit) as err:
