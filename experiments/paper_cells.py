@@ -11,7 +11,9 @@ epoch budget is the cell's. Each cell is one ``experiments.train`` run directory
 ``--runs-dir`` (checkpoints, resumable: rerun the same command after an interruption). After
 every epoch its ``config.json`` and ``history.jsonl`` are copied to
 ``results_cpu/paper-cells/<cell>/`` and, once it finishes, its ``summary.json``, so a
-session can commit each finished cell and a later one continues the list.
+session can commit each finished cell and a later one continues the list; ``device.json``
+beside them names what ran it (cells without one ran on this project's 2-core CPUs; a cell
+from ``experiments.gpu_check`` is copied here with its own).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import shutil
 import sys
 
 from jgppn.data import build_dataset, load_dataset, save_dataset
+from jgppn.fileio import atomic_open
 from jgppn.models import PlannerConfig
 from jgppn.run import fit
 from jgppn.training import HParams, TrainConfig
@@ -116,8 +119,17 @@ def dataset_for(cell: Cell, data_dir: str, progress: bool):
     return dataset, path
 
 
+def device_record() -> dict:
+    """What ran the cell: JAX's backend, the first device's kind and the JAX version."""
+    import jax
+
+    return {"backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
+            "devices": jax.device_count(), "jax": jax.__version__}
+
+
 def publish(run_dir: str, results_dir: str) -> None:
-    """Copy a run's config, history and (once written) summary to the results folder."""
+    """Copy a run's config, history and (once written) summary to the results folder, with
+    ``device.json`` (:func:`device_record`) saying what ran it."""
     os.makedirs(results_dir, exist_ok=True)
     for name in ("config.json", "history.jsonl", "summary.json"):
         src = os.path.join(run_dir, name)
@@ -125,6 +137,9 @@ def publish(run_dir: str, results_dir: str) -> None:
             tmp = os.path.join(results_dir, f".{name}.tmp")
             shutil.copyfile(src, tmp)
             os.replace(tmp, os.path.join(results_dir, name))
+    with atomic_open(os.path.join(results_dir, "device.json"), "w") as handle:
+        json.dump(device_record(), handle, indent=1)
+        handle.write("\n")
 
 
 def is_finished(cell: Cell, results_root: str) -> bool:

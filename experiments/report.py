@@ -104,25 +104,29 @@ def paper_cells_section(root: str, tables=None) -> str:
             reach.append(f"{ours or '--'} ({rp.fmt(paper, 0)})")
         paper_opt = (rp.paper_value(tables, "table:2d-varying-k-f", model=model, mechanism=mech,
                                     K=k, F=f) if hparams["learning_rate"] == 1e-3 else None)
+        device_path = os.path.join(root, name, "device.json")
+        device = (read_json(device_path)["device_kind"] if os.path.exists(device_path)
+                  else "cpu")
         hours = sum(r["wall_seconds"] for r in history) / 3600
         status = ("done" if summary else "running") + f" {len(history)}/" \
             f"{config['config']['epochs']}"
         test = (f"{100 * summary['test_opt']:.1f} / {100 * summary['test_suc']:.1f}"
                 if summary else "--")
-        rows.append([name, status, f"{hours:.1f}", f"{100 * max(curve):.1f}", test,
+        rows.append([name, status, device, f"{hours:.1f}", f"{100 * max(curve):.1f}", test,
                      rp.fmt(paper_opt), *reach])
         if summary:
             finished.append((name, config, summary, curve))
     if not rows:
         return ""
     table = rp.markdown_table(
-        ["cell", "epochs", "hours", "best val %Opt", "test %Opt / %Suc", "paper test %Opt",
-         "50%", "75%", "90%", "95%"], rows)
+        ["cell", "epochs", "device", "hours", "best val %Opt", "test %Opt / %Suc",
+         "paper test %Opt", "50%", "75%", "90%", "95%"], rows)
     spread = seed_spread_section(finished, tables) if finished else ""
     return ("## Paper-scale cells\n\n"
             "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes, l_h 150, "
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
-            "`python -m experiments.paper_cells`), on this 2-core CPU. Test %Opt / %Suc of "
+            "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the device "
+            "column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc of "
             "the model selected on validation (finished cells only); paper test %Opt: its "
             "Table 2 cell, after 30 epochs. The last four columns: epochs until validation "
             "%Opt first reaches 50/75/90/95% (paper's Table 6 in parentheses, at its best "

@@ -51,7 +51,7 @@ def test_dry_run_measures_every_section(dry_run):
     # the cell's files, in the layout of results_cpu/paper-cells/, without checkpoints
     cell_dir = out_dir / "paper-cells" / gpu_check.DEFAULT_CELL
     files = sorted(os.listdir(cell_dir))
-    assert files == ["config.json", "history.jsonl", "summary.json"]
+    assert files == ["config.json", "device.json", "history.jsonl", "summary.json"]
     history = (cell_dir / "history.jsonl").read_text().splitlines()
     assert len(history) == run["epochs"]
     # the cell's own kernel, seed and optimizer; only the sizes shrink in the dry run

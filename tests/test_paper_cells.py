@@ -3,6 +3,7 @@ land, and the report shows them beside the paper's numbers."""
 
 import json
 
+import jax
 import pytest
 
 from experiments import paper_cells as pc
@@ -58,21 +59,28 @@ def test_publish_and_the_report_section(tmp_path):
     gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11}
     done = _fake_cell(tmp_path, "gppn-news-k20-f11", gppn, 2, [0.8, 0.93],
                       {"test_opt": 0.95, "test_suc": 0.96})
-    assert sorted(p.name for p in done.iterdir()) == ["config.json", "history.jsonl",
-                                                      "summary.json"]
+    assert sorted(p.name for p in done.iterdir()) == ["config.json", "device.json",
+                                                      "history.jsonl", "summary.json"]
+    assert json.loads((done / "device.json").read_text()) == {
+        "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
+        "devices": jax.device_count(), "jax": jax.__version__}
+    # a cell run on an accelerator (experiments.gpu_check) says so in the device column
+    (done / "device.json").write_text(json.dumps({"device_kind": "NVIDIA H100 80GB HBM3"}))
     vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
     running = _fake_cell(tmp_path, "vin-news-k20-f5", vin, 30, [0.4])
     assert not (running / "summary.json").exists()
+    (running / "device.json").unlink()  # cells published before device.json ran on the CPU
     assert pc.is_finished(pc.CELLS_BY_NAME["gppn-news-k20-f11"], str(tmp_path / "results"))
     assert not pc.is_finished(pc.CELLS_BY_NAME["vin-news-k20-f5"], str(tmp_path / "results"))
     text = report.paper_cells_section(str(tmp_path / "results"))
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
     # GPPN NEWS K=20 F=11: Table 2 says 99.2; Table 6 says 1/1/3/5 epochs
-    assert rows["gppn-news-k20-f11"] == ["done 2/2", "1.0", "93.0", "95.0 / 96.0", "99.2",
+    assert rows["gppn-news-k20-f11"] == ["done 2/2", "NVIDIA H100 80GB HBM3", "1.0", "93.0",
+                                         "95.0 / 96.0", "99.2",
                                          "1 (1)", "1 (1)", "2 (3)", "-- (5)"]
     # VIN NEWS K=20 F=5: Table 2 93.9; Table 6 1/6/17/-- (never reached)
-    assert rows["vin-news-k20-f5"] == ["running 1/30", "0.5", "40.0", "--", "93.9",
+    assert rows["vin-news-k20-f5"] == ["running 1/30", "cpu", "0.5", "40.0", "--", "93.9",
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
 
 
