@@ -15,18 +15,20 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    peak memory, and GPPN once more with the drivers' in-epoch progress callback.
 3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweep` programs) against
    the single run: the summed rate over the single run's (target: 8 seeds >= 4x).
-4. ``paper_run``: one paper-scale cell of :mod:`experiments.paper_cells` (``--cell``; by
-   default ``gppn-moore-k30-f9``, the first cell that a 2-core CPU cannot finish within one
-   session), at exactly that cell's settings, through :func:`jgppn.run.fit`, for as many
-   epochs as the budget leaves; the full run's time is extrapolated (and labelled so) when it
-   does not fit.
+4. ``paper_run``: paper-scale cells of :mod:`experiments.paper_cells`, one after another, at
+   exactly each cell's settings, through :func:`jgppn.run.fit`, for as many epochs as the
+   budget leaves (``--cells``; by default every cell not finished in
+   ``results_cpu/paper-cells/``, in that module's order, whose first is ``gppn-moore-k30-f9``,
+   the first cell that a 2-core CPU cannot finish within one session); the full run's time is
+   extrapolated (and labelled so) for a cell the budget cut short.
 
 Results go to ``--out/<device-name>/check.json`` and ``check.md``, rewritten after every row,
-so a killed run still leaves what it measured; the cell's ``config.json``, ``history.jsonl``
-and (once it finishes) ``summary.json`` go to ``--out/<device-name>/paper-cells/<cell>/``,
-the layout of ``results_cpu/paper-cells/`` (checkpoints stay under ``--runs-dir``). A cell
-the budget cut short resumes from ``--runs-dir`` while the machine is still warm:
-``--skip train,sweep --budget-s S`` gives it the rest of the device time. Each step is
+so a killed run still leaves what it measured; each cell's ``config.json``, ``history.jsonl``,
+``device.json`` and (once it finishes) ``summary.json`` go to
+``--out/<device-name>/paper-cells/<cell>/``, the layout of ``results_cpu/paper-cells/``
+(checkpoints stay under ``--runs-dir``). A cell the budget cut short resumes from
+``--runs-dir`` while the machine is still warm: ``--skip train,sweep --budget-s S`` gives the
+cells the rest of the device time. Each step is
 skipped when the budget left is below its estimate, and a timer ends the process at the
 budget whatever it is doing. ``--dry-run`` runs every code path at tiny sizes on the CPU
 (under a minute; what the tests run).
@@ -47,7 +49,7 @@ import time
 import jax
 import numpy as np
 
-from experiments.paper_cells import CELLS_BY_NAME, Cell, publish
+from experiments.paper_cells import CELLS, CELLS_BY_NAME, Cell, is_finished, publish
 from jgppn.data import build_dataset
 from jgppn.fileio import atomic_open
 from jgppn.models import PlannerConfig
@@ -71,6 +73,7 @@ class Sizes:
     sweep_batches: int
     run: dict  # the paper run: dataset sizes, planner, epochs
     budget_s: float
+    max_cells: int | None = None  # the paper run trains at most this many cells
 
 
 PAPER = Sizes(
@@ -88,9 +91,7 @@ DRY = Sizes(
               "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2)},
     sweep_runs=(1, 2), sweep_batches=1,
     run=dict(train=16, valid=8, test=8, k=3, f=3, l_h=4, l_q=4, epochs=2, batch_size=4),
-    budget_s=600.0)
-# The first paper cell that this project's 2-core CPU machines cannot finish in one session.
-DEFAULT_CELL = "gppn-moore-k30-f9"
+    budget_s=600.0, max_cells=2)  # two cells: the path from one cell to the next runs too
 
 
 def device_name() -> str:
@@ -287,15 +288,34 @@ def _seconds(call) -> float:
     return time.perf_counter() - tic
 
 
+def unfinished_cells(results_root: str) -> list[Cell]:
+    """The paper cells without a ``summary.json`` under ``results_root``, in
+    :data:`experiments.paper_cells.CELLS` order, less those on the authors' dataset (their
+    generator needs a checkout and torch, which the device image lacks)."""
+    return [c for c in CELLS if c.data == "jgppn" and not is_finished(c, results_root)]
+
+
 def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
-                    runs_dir: str, cell: Cell | None = None) -> None:
-    """Train ``cell`` (default :data:`DEFAULT_CELL`) at its settings; the dry run keeps the
-    cell's model and kernel and shrinks the planner, the dataset and the epochs."""
-    cell = cell or CELLS_BY_NAME[DEFAULT_CELL]
+                    runs_dir: str, cells: list[Cell]) -> None:
+    """Train ``cells`` in turn at their settings (the dry run keeps each cell's model and
+    kernel and shrinks the planner, the dataset and the epochs) while the budget lasts: a
+    cell starts only while the budget holds 30 s more than the slowest epoch so far."""
+    if not cells:
+        rec.add("paper_run", {"skipped": "every paper cell is finished"})
+    slowest = 0.0
+    for cell in cells[:sizes.max_cells]:
+        if budget.left() < 30 + 1.3 * slowest:
+            rec.add("paper_run", {"cell": cell.name, "skipped": "budget"})
+            continue
+        walls = _train_cell(rec, sizes, budget, out_dir, runs_dir, cell)
+        slowest = max([slowest, *walls])
+
+
+def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_dir: str,
+                cell: Cell) -> list[float]:
+    """One cell through :func:`jgppn.run.fit`, resumed from ``runs_dir`` when it holds the
+    cell; adds its rows and returns the wall seconds of the epochs it ran."""
     s = sizes.run
-    if budget.left() < 30:
-        rec.add("paper_run", {"cell": cell.name, "skipped": "budget"})
-        return
     base = cell.train_config()
     planner = dataclasses.replace(
         base.planner, **{key: s[key] for key in ("k", "f", "l_h", "l_q") if key in s})
@@ -312,7 +332,8 @@ def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
     def on_epoch(epoch, row):
         walls.append(row["wall_seconds"])
         publish(run_dir, results)
-        rec.add("paper_run_epochs", {"epoch": epoch, "val_opt": round(row["val_opt"], 4),
+        rec.add("paper_run_epochs", {"cell": cell.name, "epoch": epoch,
+                                     "val_opt": round(row["val_opt"], 4),
                                      "train_loss": round(row["train_loss"], 4),
                                      "wall_s": round(row["wall_seconds"], 1)})
 
@@ -335,6 +356,7 @@ def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
         "full_run_s" + ("" if done == epochs else "_extrapolated"):
             round(total if done == epochs else
                   summary["compile_seconds"] + epochs * per_epoch, 1)})
+    return walls
 
 
 def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:
@@ -363,17 +385,27 @@ def main(argv=None) -> int:
     parser.add_argument("--dry-run", action="store_true",
                         help="every code path at tiny sizes on the CPU")
     parser.add_argument("--skip", default="", help="comma list of sections to leave out")
-    parser.add_argument("--cell", default=DEFAULT_CELL,
-                        help=f"the paper cell the paper_run trains (default {DEFAULT_CELL}; "
-                             "see python -m experiments.paper_cells --list)")
+    parser.add_argument("--cells", default=None,
+                        help="comma list of paper cells for the paper run, in order (default: "
+                             "those not finished in --cell-results; see python -m "
+                             "experiments.paper_cells --list)")
+    parser.add_argument("--cell-results", default="results_cpu/paper-cells",
+                        help="the finished paper cells that the default --cells leaves out")
     args = parser.parse_args(argv)
-    cell = CELLS_BY_NAME.get(args.cell)
-    if cell is None:
-        parser.error(f"--cell: unknown cell {args.cell!r}; see python -m "
-                     "experiments.paper_cells --list")
-    if cell.data != "jgppn":
-        parser.error(f"--cell {args.cell}: its dataset comes from the authors' generator, "
-                     "which the device image cannot run; pick a cell on jgppn's data")
+    if args.cells is None:
+        cells = unfinished_cells(args.cell_results)
+    else:
+        names = [n for n in args.cells.split(",") if n]
+        unknown = [n for n in names if n not in CELLS_BY_NAME]
+        if unknown or not names:
+            parser.error(f"--cells: unknown cells {unknown or [args.cells]}; see python -m "
+                         "experiments.paper_cells --list")
+        cells = [CELLS_BY_NAME[n] for n in names]
+        authors = [c.name for c in cells if c.data != "jgppn"]
+        if authors:
+            parser.error(f"--cells: {authors} train on a dataset from the authors' "
+                         "generator, which the device image cannot run; pick cells on "
+                         "jgppn's data")
     sizes = DRY if args.dry_run else PAPER
     budget_s = sizes.budget_s if args.budget_s is None else args.budget_s
     if budget_s <= 0:
@@ -401,7 +433,7 @@ def main(argv=None) -> int:
     if "sweep" not in skip:
         check_sweep(rec, sizes, budget, reserve=0.4 * budget_s)
     if "paper_run" not in skip:
-        check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name), cell)
+        check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name), cells)
     timer.cancel()
     rec.finish("finished")
     print(markdown(rec.data))

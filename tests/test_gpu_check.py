@@ -11,12 +11,16 @@ import pytest
 
 from experiments import gpu_check, paper_cells
 
+# GPPN Moore first (the default's first cell), then a VIN cell at another learning rate; the
+# dry run trains two cells at most, so the third stays out
+DRY_CELLS = ("gppn-moore-k30-f9", "vin-news-k20-f5-lr0.01", "vin-news-k5-f5")
+
 
 @pytest.fixture(scope="module")
 def dry_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("gpu_check")
     code = gpu_check.main(["--dry-run", "--out", str(out / "results"),
-                           "--runs-dir", str(out / "runs")])
+                           "--runs-dir", str(out / "runs"), "--cells", ",".join(DRY_CELLS)])
     return code, out / "results" / "cpu-dry-run"
 
 
@@ -43,24 +47,27 @@ def test_dry_run_measures_every_section(dry_run):
     assert [r["runs"] for r in sweep] == list(gpu_check.DRY.sweep_runs)
     assert sweep[0]["summed_over_single"] == 1.0
     assert all(r["mazes_s_summed"] > 0 for r in sweep)
-    run = sections["paper_run"][0]
-    assert run["cell"] == gpu_check.DEFAULT_CELL
-    assert run["epochs_done"] == run["epochs"] == gpu_check.DRY.run["epochs"]
-    assert 0 <= run["test_opt"] <= 1 and "full_run_s" in run
-    assert len(sections["paper_run_epochs"]) == run["epochs"]
-    # the cell's files, in the layout of results_cpu/paper-cells/, without checkpoints
-    cell_dir = out_dir / "paper-cells" / gpu_check.DEFAULT_CELL
-    files = sorted(os.listdir(cell_dir))
-    assert files == ["config.json", "device.json", "history.jsonl", "summary.json"]
-    history = (cell_dir / "history.jsonl").read_text().splitlines()
-    assert len(history) == run["epochs"]
-    # the cell's own kernel, seed and optimizer; only the sizes shrink in the dry run
-    cell = paper_cells.CELLS_BY_NAME[gpu_check.DEFAULT_CELL]
-    config = json.loads((cell_dir / "config.json").read_text())
-    assert (config["mechanism"], config["seed"]) == (cell.mechanism, cell.seed)
-    assert config["config"]["planner"]["model"] == cell.model
-    assert config["config"]["optimizer"] == "rmsprop"
-    assert config["hparams"]["learning_rate"] == pytest.approx(cell.lr)
+    runs = sections["paper_run"]
+    assert [r["cell"] for r in runs] == list(DRY_CELLS[:2])
+    for run in runs:
+        assert run["epochs_done"] == run["epochs"] == gpu_check.DRY.run["epochs"]
+        assert 0 <= run["test_opt"] <= 1 and "full_run_s" in run
+        epochs = [r for r in sections["paper_run_epochs"] if r["cell"] == run["cell"]]
+        assert [r["epoch"] for r in epochs] == list(range(1, run["epochs"] + 1))
+        # the cell's files, in the layout of results_cpu/paper-cells/, without checkpoints
+        cell_dir = out_dir / "paper-cells" / run["cell"]
+        files = sorted(os.listdir(cell_dir))
+        assert files == ["config.json", "device.json", "history.jsonl", "summary.json"]
+        history = (cell_dir / "history.jsonl").read_text().splitlines()
+        assert len(history) == run["epochs"]
+        # the cell's own kernel, seed and optimizer; only the sizes shrink in the dry run
+        cell = paper_cells.CELLS_BY_NAME[run["cell"]]
+        config = json.loads((cell_dir / "config.json").read_text())
+        assert (config["mechanism"], config["seed"]) == (cell.mechanism, cell.seed)
+        assert config["config"]["planner"]["model"] == cell.model
+        assert config["config"]["optimizer"] == "rmsprop"
+        assert config["hparams"]["learning_rate"] == pytest.approx(cell.lr)
+    assert not (out_dir / "paper-cells" / DRY_CELLS[2]).exists()
     text = (out_dir / "check.md").read_text()
     assert "## train" in text and "## sweep" in text and "## paper_run" in text
 
@@ -71,11 +78,29 @@ def test_rows_are_skipped_once_the_budget_is_spent(tmp_path):
     spent = gpu_check.Budget(0.0)
     gpu_check.check_train(rec, gpu_check.DRY, spent, reserve=0.0)
     gpu_check.check_sweep(rec, gpu_check.DRY, spent, reserve=0.0)
-    gpu_check.check_paper_run(rec, gpu_check.DRY, spent, str(tmp_path), str(tmp_path / "r"))
+    cells = [paper_cells.CELLS_BY_NAME[name] for name in DRY_CELLS[:2]]
+    gpu_check.check_paper_run(rec, gpu_check.DRY, spent, str(tmp_path), str(tmp_path / "r"),
+                              cells)
     data = json.loads((tmp_path / "check.json").read_text())
     rows = [r for name in ("train", "sweep", "paper_run") for r in data["sections"][name]]
     assert rows and all(r.get("skipped") == "budget" for r in rows)
     assert len(data["sections"]["train"]) == len(gpu_check.train_variants(gpu_check.DRY))
+    assert [r["cell"] for r in data["sections"]["paper_run"]] == list(DRY_CELLS[:2])
+
+
+def test_the_default_cells_are_the_unfinished_ones(tmp_path):
+    done = tmp_path / "gppn-moore-k30-f9"
+    done.mkdir()
+    (done / "summary.json").write_text("{}")
+    running = tmp_path / "vin-news-k20-f5-seed1"  # a history and no summary: not finished
+    running.mkdir()
+    (running / "history.jsonl").write_text("")
+    names = [c.name for c in gpu_check.unfinished_cells(str(tmp_path))]
+    expected = [c.name for c in paper_cells.CELLS
+                if c.name != "gppn-moore-k30-f9" and c.data == "jgppn"]
+    assert names == expected
+    assert names[0] == "gppn-news-k20-f11" and "vin-news-k20-f5-seed1" in names
+    assert "vin-news-k20-f5-authorsdata" not in names  # their generator is not on the device
 
 
 def test_hard_stop_keeps_what_was_measured(tmp_path):
@@ -109,8 +134,10 @@ def test_device_name_is_a_file_name(monkeypatch):
 @pytest.mark.parametrize("argv, message", [
     (["--dry-run", "--budget-s", "0"], "--budget-s must be positive"),
     (["--dry-run", "--skip", "bogus"], "unknown sections"),
-    (["--dry-run", "--cell", "gppn-news-k99-f1"], "unknown cell 'gppn-news-k99-f1'"),
-    (["--dry-run", "--cell", "vin-news-k20-f5-authorsdata"], "authors' generator"),
+    (["--dry-run", "--cells", "gppn-moore-k30-f9,gppn-news-k99-f1"],
+     "unknown cells ['gppn-news-k99-f1']"),
+    (["--dry-run", "--cells", ","], "unknown cells [',']"),
+    (["--dry-run", "--cells", "vin-news-k20-f5-authorsdata"], "authors' generator"),
 ])
 def test_bad_arguments_name_the_value(argv, message, capsys):
     with pytest.raises(SystemExit) as err:
