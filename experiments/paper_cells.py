@@ -26,7 +26,7 @@ import shutil
 import sys
 
 from jgppn.data import build_dataset, load_dataset, save_dataset
-from jgppn.fileio import atomic_open
+from jgppn.fileio import atomic_open, read_jsonl
 from jgppn.models import PlannerConfig
 from jgppn.run import fit
 from jgppn.training import HParams, TrainConfig
@@ -146,6 +146,18 @@ def is_finished(cell: Cell, results_root: str) -> bool:
     return os.path.exists(os.path.join(results_root, cell.name, "summary.json"))
 
 
+def progress_of(cell: Cell, results_root: str) -> tuple[str, float | None]:
+    """("done" | "n/N" epochs published so far | "todo", hours of training epochs so far)."""
+    history = os.path.join(results_root, cell.name, "history.jsonl")
+    if not os.path.exists(history):
+        return "todo", None
+    rows = read_jsonl(history)
+    hours = sum(r["wall_seconds"] for r in rows) / 3600
+    if is_finished(cell, results_root):
+        return "done", hours
+    return f"{len(rows)}/{cell.epochs}", hours
+
+
 def run_cell(cell: Cell, runs_dir: str, results_root: str, data_dir: str,
              progress: bool = True) -> dict:
     dataset, path = dataset_for(cell, data_dir, progress)
@@ -172,8 +184,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.list:
         for cell in CELLS:
-            done = "done" if is_finished(cell, args.results) else "todo"
-            print(f"{done}  {cell.name:34s} {cell.epochs:3d} epochs  {cell.why}")
+            status, hours = progress_of(cell, args.results)
+            spent = f"{hours:5.1f} h" if hours is not None else "     --"
+            print(f"{status:6s} {cell.name:34s} {cell.epochs:3d} epochs {spent}  {cell.why}")
         return 0
     if args.next:
         todo = [c for c in CELLS if not is_finished(c, args.results)]

@@ -129,6 +129,17 @@ def test_list_marks_finished_cells(tmp_path, capsys, argv):
     assert pc.main([*argv, "--results", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(pc.CELLS) and all(line.startswith("todo") for line in lines)
+    # one cell finished in 2 epochs of 1800 s, one with 1 of its 30 epochs published
+    gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11}
+    vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
+    _fake_cell(tmp_path, "gppn-news-k20-f11", gppn, 2, [0.8, 0.9], {"test_opt": 0.9})
+    _fake_cell(tmp_path, "vin-news-k20-f5", vin, 30, [0.4])
+    assert pc.main([*argv, "--results", str(tmp_path / "results")]) == 0
+    rows = {line.split()[1]: line.split()[0] + " " + " ".join(line.split()[2:5])
+            for line in capsys.readouterr().out.splitlines()}
+    assert rows["gppn-news-k20-f11"] == "done 8 epochs 1.0"
+    assert rows["vin-news-k20-f5"] == "1/30 30 epochs 0.5"
+    assert rows["gppn-moore-k30-f9"] == "todo 8 epochs --"
 
 
 def test_authors_dataset_missing_says_how_to_make_it(tmp_path, capsys):
