@@ -135,10 +135,15 @@ def paper_cells_section(root: str, tables=None) -> str:
 
 
 def _same_but_seed(config: dict) -> str:
-    """The settings of a cell's ``config.json`` record, less its training seed and paths."""
+    """The settings of a cell's ``config.json`` record, less its training seed and paths; the
+    training configuration in its current form, so that a record written before a field was
+    added (``format``) matches one written after."""
+    from jgppn.run import config_from_dict, config_to_dict
+
     data = os.path.basename(config.get("data") or "")
+    train = config_to_dict(config_from_dict(config["config"]))
     return json.dumps({**{k: v for k, v in config.items() if k not in ("seed", "data")},
-                       "data": data}, sort_keys=True)
+                       "config": train, "data": data}, sort_keys=True)
 
 
 def seed_spread_section(finished: list, tables) -> str:

@@ -39,10 +39,11 @@ def test_unknown_cell_is_named(capsys):
 
 
 def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0,
-               data="/somewhere/news_15x15_25000_5000_5000_seed0.npz"):
+               data="/somewhere/news_15x15_25000_5000_5000_seed0.npz", config_extra=None):
     run = root / "run" / name
     run.mkdir(parents=True)
-    record = {"config": {"planner": planner, "epochs": epochs}, "hparams": {
+    config = {"planner": planner, "epochs": epochs, **(config_extra or {})}
+    record = {"config": config, "hparams": {
         "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15, "seed": seed,
         "data": data}
     (run / "config.json").write_text(json.dumps(record))
@@ -92,8 +93,11 @@ def test_cells_that_differ_only_in_seed_get_a_spread_row(tmp_path):
              "/b/news_15x15_25000_5000_5000_seed0.npz"),  # another checkout, the same file
             ("vin-news-k20-f5-seed2", 2, [0.87], 0.88, "/a/news_15x15_25000_5000_5000_seed0.npz"),
     ]:
+        # seed 2 is written as the current code writes a record (with its format entry and
+        # a default spelled out); the others as before that entry existed: one group still
         _fake_cell(tmp_path, name, vin, 30, curve, {"test_opt": test_opt, "test_suc": 0.9},
-                   seed=seed, data=data)
+                   seed=seed, data=data,
+                   config_extra={"format": 1, "batch_size": 32} if seed == 2 else None)
     # not in the group: another learning rate, another dataset, one still running
     _fake_cell(tmp_path, "vin-news-k20-f5-lr0.01-seed1", vin, 30, [0.1],
                {"test_opt": 0.03, "test_suc": 0.03}, lr=1e-2, seed=1)
