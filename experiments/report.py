@@ -102,8 +102,12 @@ def paper_cells_section(root: str, tables=None) -> str:
                                     mechanism=mech, threshold=t)
                      if best_kf == (k, f) and hparams["learning_rate"] == 1e-3 else None)
             reach.append(f"{ours or '--'} ({rp.fmt(paper, 0)})")
-        paper_opt = (rp.paper_value(tables, "table:2d-varying-k-f", model=model, mechanism=mech,
-                                    K=k, F=f) if hparams["learning_rate"] == 1e-3 else None)
+        if hparams["learning_rate"] == 1e-3:  # Table 2's cell; another rate: Table 9's
+            paper_opt = rp.paper_value(tables, "table:2d-varying-k-f", model=model,
+                                       mechanism=mech, K=k, F=f)
+        else:
+            paper_opt = rp.paper_value(tables, "table:lr", model=model, mechanism=mech, K=k,
+                                       F=f, lr=hparams["learning_rate"])
         device_path = os.path.join(root, name, "device.json")
         device = (read_json(device_path)["device_kind"] if os.path.exists(device_path)
                   else "cpu")
@@ -125,13 +129,14 @@ def paper_cells_section(root: str, tables=None) -> str:
     return ("## Paper-scale cells\n\n"
             "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes, l_h 150, "
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
-            "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the device "
-            "column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc of "
-            "the model selected on validation (finished cells only); paper test %Opt: its "
-            "Table 2 cell, after 30 epochs. The last four columns: epochs until validation "
-            "%Opt first reaches 50/75/90/95% (paper's Table 6 in parentheses, at its best "
-            "(K, F) only; -- not reached in the epochs run). Hours: training epochs' wall "
-            "time, evaluation excluded.\n\n" + table + spread)
+            "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the "
+            "device column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc "
+            "of the model selected on validation (finished cells only); paper test %Opt: its "
+            "Table 2 cell, after 30 epochs (Table 9's at a learning rate other than 1e-3). "
+            "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
+            "(paper's Table 6 in parentheses, at its best (K, F) and lr 1e-3 only; -- not "
+            "reached in the epochs run). Hours: training epochs' wall time, evaluation "
+            "excluded.\n\n" + table + spread)
 
 
 def _same_but_seed(config: dict) -> str:

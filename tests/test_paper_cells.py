@@ -71,6 +71,8 @@ def test_publish_and_the_report_section(tmp_path):
     running = _fake_cell(tmp_path, "vin-news-k20-f5", vin, 30, [0.4])
     assert not (running / "summary.json").exists()
     (running / "device.json").unlink()  # cells published before device.json ran on the CPU
+    _fake_cell(tmp_path, "vin-news-k20-f5-lr0.01", vin, 30, [0.1, 0.3],
+               {"test_opt": 0.31, "test_suc": 0.33}, lr=1e-2)
     assert pc.is_finished(pc.CELLS_BY_NAME["gppn-news-k20-f11"], str(tmp_path / "results"))
     assert not pc.is_finished(pc.CELLS_BY_NAME["vin-news-k20-f5"], str(tmp_path / "results"))
     text = report.paper_cells_section(str(tmp_path / "results"))
@@ -81,6 +83,10 @@ def test_publish_and_the_report_section(tmp_path):
                                          "95.0 / 96.0", "99.2",
                                          "1 (1)", "1 (1)", "2 (3)", "-- (5)"]
     # VIN NEWS K=20 F=5: Table 2 93.9; Table 6 1/6/17/-- (never reached)
+    # another learning rate: the paper's Table 9 cell (VIN NEWS at 1e-2: 2.9), and no Table 6
+    # epochs, which are at 1e-3
+    assert rows["vin-news-k20-f5-lr0.01"][4:] == ["31.0 / 33.0", "2.9", "-- (--)", "-- (--)",
+                                                 "-- (--)", "-- (--)"]
     assert rows["vin-news-k20-f5"] == ["running 1/30", "cpu", "0.5", "40.0", "--", "93.9",
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
 
