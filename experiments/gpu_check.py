@@ -28,10 +28,9 @@ so a killed run still leaves what it measured; each cell's ``config.json``, ``hi
 ``--out/<device-name>/paper-cells/<cell>/``, the layout of ``results_cpu/paper-cells/``
 (checkpoints stay under ``--runs-dir``). A cell the budget cut short resumes from
 ``--runs-dir`` while the machine is still warm: ``--skip train,sweep --budget-s S`` gives the
-cells the rest of the device time. Each step is
-skipped when the budget left is below its estimate, and a timer ends the process at the
-budget whatever it is doing. ``--dry-run`` runs every code path at tiny sizes on the CPU
-(under a minute; what the tests run).
+cells the rest of the device time. Each step is skipped when the budget left is below its
+estimate, and a timer ends the process at the budget whatever it is doing. ``--dry-run``
+runs every code path at tiny sizes on the CPU (under a minute; what the tests run).
 """
 
 from __future__ import annotations
