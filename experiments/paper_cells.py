@@ -26,9 +26,9 @@ import shutil
 import sys
 
 from jgppn.data import build_dataset, load_dataset, save_dataset
-from jgppn.fileio import atomic_open, read_jsonl
+from jgppn.fileio import atomic_open, read_json, read_jsonl
 from jgppn.models import PlannerConfig
-from jgppn.run import fit
+from jgppn.run import fit, training_hours
 from jgppn.training import HParams, TrainConfig
 
 SIZE, TRAIN, VALID, TEST = 15, 25000, 5000, 5000
@@ -134,12 +134,15 @@ def publish(run_dir: str, results_dir: str) -> None:
     for name in ("config.json", "history.jsonl", "summary.json"):
         src = os.path.join(run_dir, name)
         if os.path.exists(src):
-            tmp = os.path.join(results_dir, f".{name}.tmp")
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, os.path.join(results_dir, name))
-    with atomic_open(os.path.join(results_dir, "device.json"), "w") as handle:
-        json.dump(device_record(), handle, indent=1)
-        handle.write("\n")
+            with open(src, "rb") as source, \
+                    atomic_open(os.path.join(results_dir, name), "wb") as target:
+                shutil.copyfileobj(source, target)
+    device_path = os.path.join(results_dir, "device.json")
+    record = device_record()
+    if not os.path.exists(device_path) or read_json(device_path) != record:
+        with atomic_open(device_path, "w") as handle:
+            json.dump(record, handle, indent=1)
+            handle.write("\n")
 
 
 def is_finished(cell: Cell, results_root: str) -> bool:
@@ -152,7 +155,7 @@ def progress_of(cell: Cell, results_root: str) -> tuple[str, float | None]:
     if not os.path.exists(history):
         return "todo", None
     rows = read_jsonl(history)
-    hours = sum(r["wall_seconds"] for r in rows) / 3600
+    hours = training_hours(rows)
     if is_finished(cell, results_root):
         return "done", hours
     return f"{len(rows)}/{cell.epochs}", hours

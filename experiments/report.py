@@ -22,6 +22,7 @@ import numpy as np
 from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
 from jgppn.fileio import atomic_open
+from jgppn.run import training_hours
 
 REDUCED_NOTE = ("> **A different experiment.** The paper's numbers in parentheses come from its "
                 "own setting (15x15 mazes, 25k training mazes, l_h 150 / l_q 600, 30 epochs), "
@@ -111,7 +112,7 @@ def paper_cells_section(root: str, tables=None) -> str:
         device_path = os.path.join(root, name, "device.json")
         device = (read_json(device_path)["device_kind"] if os.path.exists(device_path)
                   else "cpu")
-        hours = sum(r["wall_seconds"] for r in history) / 3600
+        hours = training_hours(history)
         status = ("done" if summary else "running") + f" {len(history)}/" \
             f"{config['config']['epochs']}"
         test = (f"{100 * summary['test_opt']:.1f} / {100 * summary['test_suc']:.1f}"

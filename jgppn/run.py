@@ -178,6 +178,13 @@ def run_epochs(run_dir: str, state, compile_epoch, *, epochs: int, num_batches: 
     return state, rows, compile_seconds
 
 
+def training_hours(rows: list[dict]) -> float:
+    """Hours spent in epochs, from a run's ``history.jsonl`` rows: the sum of their
+    ``wall_seconds`` (each epoch's training and validation as :func:`run_epochs` timed it;
+    compiling is not in it)."""
+    return sum(r["wall_seconds"] for r in rows) / 3600
+
+
 def progress_summary(state, rows: list[dict], mazes_per_epoch: int) -> dict:
     """The summary entries every run shares: epochs done, divergence, best epoch, the
     epochs to 50/75/90/95 % validation %Opt (-1: not reached) and training mazes/s."""

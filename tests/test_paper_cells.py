@@ -91,6 +91,26 @@ def test_publish_and_the_report_section(tmp_path):
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
 
 
+def test_publish_again_copies_the_new_rows_and_keeps_the_device_record(tmp_path, monkeypatch):
+    gppn = {"model": "gppn", "mechanism": "moore", "k": 30, "f": 9}
+    cell = _fake_cell(tmp_path, "gppn-moore-k30-f9", gppn, 8, [0.5])
+    run = tmp_path / "run" / "gppn-moore-k30-f9"
+    device = cell / "device.json"
+    before = device.stat().st_mtime_ns, device.stat().st_ino
+    with open(run / "history.jsonl", "a") as handle:  # epoch 2 lands
+        handle.write(json.dumps({"epoch": 2, "val_opt": 0.9, "wall_seconds": 900.0}) + "\n")
+    pc.publish(str(run), str(cell))
+    assert (cell / "history.jsonl").read_text() == (run / "history.jsonl").read_text()
+    assert (device.stat().st_mtime_ns, device.stat().st_ino) == before  # the same device
+    assert pc.progress_of(pc.CELLS_BY_NAME["gppn-moore-k30-f9"], str(tmp_path / "results")) \
+        == ("2/8", 0.75)  # 1800 s + 900 s
+    assert not [p.name for p in cell.iterdir() if p.name.startswith(".")]  # no temp files
+    # resumed on another device: the record says so
+    monkeypatch.setattr(pc, "device_record", lambda: {"device_kind": "NVIDIA H200"})
+    pc.publish(str(run), str(cell))
+    assert json.loads(device.read_text()) == {"device_kind": "NVIDIA H200"}
+
+
 def test_cells_that_differ_only_in_seed_get_a_spread_row(tmp_path):
     vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
     for name, seed, curve, test_opt, data in [
