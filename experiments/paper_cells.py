@@ -78,7 +78,8 @@ class Cell:
 
 # Most important first (the paper-scale issue's order): Table 6's GPPN at its best (K, F) per
 # kernel, VIN's best NEWS cell for the paper's 30 epochs and its seeds, Table 9's learning
-# rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes) and the rest of Table 6.
+# rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes), the rest of Table 6, and
+# GPPN's seeds and learning rates.
 CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "Table 2/6 VIN NEWS at the paper's best (K, F)"),
@@ -97,6 +98,12 @@ CELLS = (
          l_h=75, l_q=300),
     Cell("vin", "moore", 30, 5, 30, "Table 6 VIN Moore at the paper's best (K, F)"),
     Cell("vin", "diffdrive", 30, 3, 30, "Table 6 VIN DiffDrive at the paper's best (K, F)"),
+    # GPPN's seed spread (Table 5) and learning rates (Table 9), each at the 8 epochs of the
+    # seed-0, lr 1e-3 cell it is compared with
+    Cell("gppn", "news", 20, 11, 8, "Table 5 GPPN NEWS seed 1", seed=1),
+    Cell("gppn", "news", 20, 11, 8, "Table 5 GPPN NEWS seed 2", seed=2),
+    Cell("gppn", "news", 20, 11, 8, "Table 9 GPPN lr 5e-3", lr=5e-3),
+    Cell("gppn", "news", 20, 11, 8, "Table 9 GPPN lr 1e-2", lr=1e-2),
 )
 CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
 assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"

@@ -30,7 +30,12 @@ def test_cells_run_at_the_papers_settings():
     assert pc.CELLS[0].name == "gppn-news-k20-f11"
     assert {c.name for c in pc.CELLS} >= {"vin-news-k20-f5-lr0.005", "vin-news-k20-f5-lr0.01",
                                           "vin-news-k20-f5-seed1", "vin-news-k5-f5",
-                                          "vin-news-k20-f5-authorsdata"}
+                                          "vin-news-k20-f5-authorsdata",
+                                          "gppn-news-k20-f11-seed2",
+                                          "gppn-news-k20-f11-lr0.01"}
+    for cell in pc.CELLS:  # GPPN's seed and learning-rate cells match its Table 6 cell
+        if cell.model == "gppn" and (cell.seed or cell.lr != 1e-3):
+            assert (cell.mechanism, cell.k, cell.f, cell.epochs) == ("news", 20, 11, 8)
 
 
 def test_unknown_cell_is_named(capsys):
