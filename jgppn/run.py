@@ -185,20 +185,27 @@ def training_hours(rows: list[dict]) -> float:
     return sum(r["wall_seconds"] for r in rows) / 3600
 
 
+def training_mazes_per_second(rows: list[dict], mazes_per_epoch: int) -> float | None:
+    """Training mazes per second over a run's ``history.jsonl`` rows: ``mazes_per_epoch``
+    (summed over the runs a sweep trains at once) times the epochs, over their summed
+    ``wall_seconds``; None before the first epoch."""
+    walls = [r["wall_seconds"] for r in rows]
+    return mazes_per_epoch * len(walls) / sum(walls) if walls else None
+
+
 def progress_summary(state, rows: list[dict], mazes_per_epoch: int) -> dict:
     """The summary entries every run shares: epochs done, divergence, best epoch, the
     epochs to 50/75/90/95 % validation %Opt (-1: not reached) and training mazes/s."""
     val_curve = np.array([r["val_opt"] for r in rows], np.float32)
     reach = (np.asarray(epochs_to_reach(val_curve)) if rows
              else -np.ones(len(THRESHOLDS), int))
-    walls = [r["wall_seconds"] for r in rows]
     return {
         "epochs_done": int(state.epoch), "diverged": bool(state.diverged),
         "best_epoch": int(state.best_epoch),
         "epochs_to_reach": {f"{int(t * 100)}": int(e)
                             for t, e in zip(THRESHOLDS, reach, strict=True)},
-        "train_mazes_per_second": (mazes_per_epoch * len(walls) / sum(walls)
-                                   if walls else None),
+        "train_mazes_per_second": training_mazes_per_second(rows, mazes_per_epoch),
+        "epoch_seconds_mean": (training_hours(rows) * 3600 / len(rows) if rows else None),
     }
 
 

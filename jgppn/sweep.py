@@ -80,7 +80,7 @@ from jgppn import checkpoint
 from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, write_json
 from jgppn.progress import BatchProgress
-from jgppn.run import restore_or_reset
+from jgppn.run import restore_or_reset, training_mazes_per_second
 from jgppn.sweep_programs import (  # noqa: F401  (Programs, padded_count, sweep_train: re-exported)
     AXIS,
     Programs,
@@ -391,7 +391,6 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
         num, len(rows)) for name in EPOCH_METRICS}
     reach = np.asarray(epochs_to_reach(curves["val_opt"])) if rows else -np.ones((num, 4),
                                                                                np.int32)
-    walls = [r["wall_seconds"] for r in rows]
     n_params = num_params(config, data["arrays"].train)
     out_rows = []
     for i, run in enumerate(runs):
@@ -411,8 +410,7 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
               "history": {k: v.tolist() for k, v in curves.items()},
               "compile_seconds": compile_seconds, "devices": mesh.size,
               "padded_runs": len(index), "chunk": chunk,
-              "train_mazes_per_second": (mazes * num * len(walls) / sum(walls)
-                                         if walls else None)}
+              "train_mazes_per_second": training_mazes_per_second(rows, mazes * num)}
     if is_main():
         write_json(os.path.join(gdir, "result.json"), result)
     sync(f"jgppn-sweep-group-{group.name}")

@@ -89,6 +89,23 @@ def test_report_points_by_hand():
     assert report_points(781)[-2:] == (780, 781) and len(report_points(781)) == 53
 
 
+def test_epoch_timing_summaries_by_hand():
+    rows = [{"wall_seconds": 1800.0}, {"wall_seconds": 900.0}, {"wall_seconds": 900.0}]
+    assert run_lib.training_hours(rows) == 1.0  # 3600 s
+    assert run_lib.training_mazes_per_second(rows, 25000) == 75000 / 3600
+    assert run_lib.training_mazes_per_second([], 25000) is None
+
+    class Done:
+        epoch, diverged, best_epoch = 3, False, 2
+
+    rows = [{**r, "val_opt": v} for r, v in zip(rows, (0.4, 0.8, 0.92), strict=True)]
+    summary = run_lib.progress_summary(Done, rows, 25000)
+    assert summary["epoch_seconds_mean"] == 1200.0
+    assert summary["train_mazes_per_second"] == 75000 / 3600
+    assert summary["epochs_to_reach"] == {"50": 2, "75": 2, "90": 3, "95": -1}
+    assert run_lib.progress_summary(Done, [], 25000)["epoch_seconds_mean"] is None
+
+
 @pytest.mark.parametrize("num_batches", [7, 120, 103])
 def test_scan_batches_is_the_scan_and_reports_the_schedule(num_batches):
     """A toy step: the same carry and outputs as lax.scan, on_batches called at the hand

@@ -186,7 +186,6 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
         final.update({f"{prefix}_{name}": float(means[i]) for i, name in enumerate(METRICS)})
     final_seconds = time.perf_counter() - tic
     learning = progress_summary(state, rows, num_batches * config.batch_size)
-    walls = [r["wall_seconds"] for r in rows]
     planner = config.planner
     summary = {
         "model": planner.model, "mechanism": planner.mechanism, "size": data_config["size"],
@@ -199,7 +198,7 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
         "epochs_to_reach": learning["epochs_to_reach"],
         "num_params": num_params(config, sample),
         "train_mazes_per_second": learning["train_mazes_per_second"],
-        "epoch_seconds_mean": (float(np.mean(walls)) if walls else None),
+        "epoch_seconds_mean": learning["epoch_seconds_mean"],
         "compile_seconds": compile_seconds, "load_seconds": load_seconds,
         "final_eval_seconds": final_seconds, "streamed": stream_mazes is not None,
         "train_size": data_config["num"]["train"], "valid_size": data_config["num"]["valid"],
