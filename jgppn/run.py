@@ -205,7 +205,8 @@ def progress_summary(state, rows: list[dict], mazes_per_epoch: int) -> dict:
         "epochs_to_reach": {f"{int(t * 100)}": int(e)
                             for t, e in zip(THRESHOLDS, reach, strict=True)},
         "train_mazes_per_second": training_mazes_per_second(rows, mazes_per_epoch),
-        "epoch_seconds_mean": (training_hours(rows) * 3600 / len(rows) if rows else None),
+        "epoch_seconds_mean": (float(np.mean([r["wall_seconds"] for r in rows])) if rows
+                               else None),
     }
 
 
