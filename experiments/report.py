@@ -22,7 +22,7 @@ import numpy as np
 from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
 from jgppn.fileio import atomic_open
-from jgppn.run import training_hours
+from jgppn.run import cores_used, training_hours
 
 REDUCED_NOTE = ("> **A different experiment.** The paper's numbers in parentheses come from its "
                 "own setting (15x15 mazes, 25k training mazes, l_h 150 / l_q 600, 30 epochs), "
@@ -117,14 +117,15 @@ def paper_cells_section(root: str, tables=None) -> str:
             f"{config['config']['epochs']}"
         test = (f"{100 * summary['test_opt']:.1f} / {100 * summary['test_suc']:.1f}"
                 if summary else "--")
-        rows.append([name, status, device, f"{hours:.1f}", f"{100 * max(curve):.1f}", test,
-                     rp.fmt(paper_opt), *reach])
+        cores = cores_used(history)
+        rows.append([name, status, device, f"{hours:.1f}", rp.fmt(cores),
+                     f"{100 * max(curve):.1f}", test, rp.fmt(paper_opt), *reach])
         if summary:
             finished.append((name, config, summary, curve))
     if not rows:
         return ""
     table = rp.markdown_table(
-        ["cell", "epochs", "device", "hours", "best val %Opt", "test %Opt / %Suc",
+        ["cell", "epochs", "device", "hours", "cores", "best val %Opt", "test %Opt / %Suc",
          "paper test %Opt", "50%", "75%", "90%", "95%"], rows)
     spread = seed_spread_section(finished, tables) if finished else ""
     return ("## Paper-scale cells\n\n"
@@ -137,7 +138,9 @@ def paper_cells_section(root: str, tables=None) -> str:
             "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
             "(paper's Table 6 in parentheses, at its best (K, F) and lr 1e-3 only; -- not "
             "reached in the epochs run). Hours: training epochs' wall time, evaluation "
-            "excluded.\n\n" + table + spread)
+            "excluded. Cores: the epochs' CPU seconds over their wall seconds (-- for cells "
+            "run before it was recorded); below the machine's cores, other work shared it "
+            "and the hours are longer than the cell's own.\n\n" + table + spread)
 
 
 def _same_but_seed(config: dict) -> str:

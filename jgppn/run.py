@@ -5,8 +5,10 @@ that it can show progress, append ``history.jsonl`` and save an orbax checkpoint
 epoch, and resume a killed run to the same result. A run directory holds:
 
 - ``config.json``: the training configuration, hyperparameters, seed and data path;
-- ``history.jsonl``: one line per finished epoch (``train_spl`` / ``val_spl`` only in rows
-  written since SPL was added; older rows load and resume without them);
+- ``history.jsonl``: one line per finished epoch: its metrics, ``wall_seconds``,
+  ``cpu_seconds`` (this process's CPU time in the epoch, all threads) and
+  ``train_mazes_per_second`` (``train_spl`` / ``val_spl`` only in rows written since SPL was
+  added, ``cpu_seconds`` only since it was; older rows load and resume without them);
 - ``checkpoints/``: orbax checkpoints of the whole training state (the last two epochs);
 - ``summary.json``: best epoch, validation / test %Opt, %Suc and SPL of the selected model,
   parameter count, training mazes/s and compile seconds (written at the end).
@@ -65,6 +67,21 @@ def _float_row(metrics) -> dict:
     """An epoch's metrics (a NamedTuple or a dict of scalars) as JSON numbers."""
     items = metrics._asdict() if hasattr(metrics, "_asdict") else metrics
     return {name: (bool(v) if name == "diverged" else float(v)) for name, v in items.items()}
+
+
+class EpochClock:
+    """Times one epoch from its creation: :meth:`fields` gives the history row's timing
+    entries, ``wall_seconds`` (elapsed), ``cpu_seconds`` (this process's CPU time, summed over
+    its threads) and ``train_mazes_per_second`` (``mazes`` over the wall time). CPU over wall
+    seconds is the cores the run had; below the machine's idle figure, other work shared it."""
+
+    def __init__(self):
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+
+    def fields(self, mazes: int) -> dict:
+        wall = time.perf_counter() - self._wall
+        return {"wall_seconds": wall, "cpu_seconds": time.process_time() - self._cpu,
+                "train_mazes_per_second": mazes / wall}
 
 
 def open_run_dir(run_dir: str, record: dict, compare: tuple[str, ...], resume: bool,
@@ -127,8 +144,8 @@ def run_epochs(run_dir: str, state, compile_epoch, *, epochs: int, num_batches: 
     restored into when ``resume``). ``compile_epoch(state, on_batches)`` returns ``(epoch_fn,
     compile_seconds)``, ``epoch_fn(state) -> (state, metrics)`` (a NamedTuple or dict of
     scalars, with ``diverged``); ``on_batches`` is the in-epoch bar's sink (None without
-    ``progress``). After each epoch a row (the metrics, ``wall_seconds``,
-    ``train_mazes_per_second``) is appended to ``history.jsonl`` and the state checkpointed
+    ``progress``). After each epoch a row (the metrics and :class:`EpochClock`'s timing
+    entries) is appended to ``history.jsonl`` and the state checkpointed
     (orbax, the last two epochs), then ``on_epoch(epoch, row)`` is called. ``stop()``, asked
     before each epoch after the first, ends the loop early when true (a time budget).
     ``postfix``: (label, row key) pairs the epoch bar shows. ``fresh_after_restore`` copies a
@@ -156,16 +173,14 @@ def run_epochs(run_dir: str, state, compile_epoch, *, epochs: int, num_batches: 
         first = False
         if batches is not None:
             batches.start(num_batches, mazes, f"epoch {int(state.epoch) + 1}")
-        tic = time.perf_counter()
+        clock = EpochClock()
         try:
             state, metrics = epoch_fn(state)
             jax.block_until_ready(state)
         finally:
             if batches is not None:
                 batches.close()
-        wall = time.perf_counter() - tic
-        row = {"epoch": int(state.epoch), **_float_row(metrics), "wall_seconds": wall,
-               "train_mazes_per_second": mazes / wall}
+        row = {"epoch": int(state.epoch), **_float_row(metrics), **clock.fields(mazes)}
         append_jsonl(history_path, row)
         checkpoint.save(mgr, int(state.epoch), state)
         rows.append(row)
@@ -191,6 +206,16 @@ def training_mazes_per_second(rows: list[dict], mazes_per_epoch: int) -> float |
     ``wall_seconds``; None before the first epoch."""
     walls = [r["wall_seconds"] for r in rows]
     return mazes_per_epoch * len(walls) / sum(walls) if walls else None
+
+
+def cores_used(rows: list[dict]) -> float | None:
+    """CPU seconds over wall seconds, summed over the rows that have ``cpu_seconds`` (rows
+    written before it was recorded have not); None when none has. Wall seconds that other
+    processes took from the run show as fewer cores than the machine's idle figure."""
+    timed = [r for r in rows if "cpu_seconds" in r]
+    if not timed:
+        return None
+    return sum(r["cpu_seconds"] for r in timed) / sum(r["wall_seconds"] for r in timed)
 
 
 def progress_summary(state, rows: list[dict], mazes_per_epoch: int) -> dict:

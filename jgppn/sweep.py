@@ -80,7 +80,7 @@ from jgppn import checkpoint
 from jgppn.data import Dataset, build_dataset, load_dataset, save_dataset
 from jgppn.fileio import append_jsonl, atomic_open, read_json, write_json
 from jgppn.progress import BatchProgress
-from jgppn.run import restore_or_reset, training_mazes_per_second
+from jgppn.run import EpochClock, restore_or_reset, training_mazes_per_second
 from jgppn.sweep_programs import (  # noqa: F401  (Programs, padded_count, sweep_train: re-exported)
     AXIS,
     Programs,
@@ -288,15 +288,14 @@ def _compiled_epoch(config, mesh, chunk, on_batches, state, hp, arrays):
     return _COMPILED[key][0], 0.0
 
 
-def _metrics_row(epoch: int, metrics, keep: int, wall: float, mazes: int) -> dict:
+def _metrics_row(epoch: int, metrics, keep: int, clock: EpochClock, mazes: int) -> dict:
     host = to_host(metrics._asdict())
     row = {"epoch": epoch}
     for name in EPOCH_METRICS:
         values = host[name][:keep]
         row[name] = [bool(v) for v in values] if name == "diverged" else [float(v)
                                                                            for v in values]
-    row["wall_seconds"] = wall
-    row["train_mazes_per_second"] = mazes * keep / wall
+    row.update(clock.fields(mazes * keep))
     return row
 
 
@@ -364,14 +363,14 @@ def _run_group(spec: SweepSpec, group: Group, data: dict, gdir: str, mesh: Mesh,
         if batches is not None:
             batches.start(num_batches, mazes * num, f"epoch {epoch + 1} ({num} runs)",
                           blocks=blocks, streams=streams, disable=not show)
-        tic = time.perf_counter()
+        clock = EpochClock()
         try:
             state, metrics = epoch_fn((state, hp_global), arrays)
             jax.block_until_ready(state)
         finally:
             if batches is not None:
                 batches.close()
-        row = _metrics_row(epoch + 1, metrics, num, time.perf_counter() - tic, mazes)
+        row = _metrics_row(epoch + 1, metrics, num, clock, mazes)
         if is_main():
             append_jsonl(history_path, row)
         checkpoint.save(mgr, epoch + 1, state)

@@ -106,6 +106,29 @@ def test_epoch_timing_summaries_by_hand():
     assert run_lib.progress_summary(Done, [], 25000)["epoch_seconds_mean"] is None
 
 
+def test_epoch_clock_counts_cpu_seconds_apart_from_waiting():
+    """A busy 0.3 s costs about 0.3 CPU seconds, a 0.3 s sleep about none; cores_used is CPU
+    over wall seconds of the rows that have cpu_seconds (rows of old runs have none)."""
+    import time
+
+    busy = run_lib.EpochClock()
+    end = time.perf_counter() + 0.3
+    while time.perf_counter() < end:
+        pass
+    busy = busy.fields(mazes=600)
+    idle = run_lib.EpochClock()
+    time.sleep(0.3)
+    idle = idle.fields(mazes=600)
+    assert set(busy) == {"wall_seconds", "cpu_seconds", "train_mazes_per_second"}
+    assert busy["wall_seconds"] >= 0.3 and idle["wall_seconds"] >= 0.3
+    assert busy["cpu_seconds"] > 0.2 and idle["cpu_seconds"] < 0.1
+    assert busy["train_mazes_per_second"] == 600 / busy["wall_seconds"]
+    rows = [{"wall_seconds": 100.0, "cpu_seconds": 190.0}, {"wall_seconds": 300.0},
+            {"wall_seconds": 100.0, "cpu_seconds": 110.0}]
+    assert run_lib.cores_used(rows) == 300.0 / 200.0  # the middle row has no CPU time
+    assert run_lib.cores_used(rows[1:2]) is None and run_lib.cores_used([]) is None
+
+
 @pytest.mark.parametrize("num_batches", [7, 120, 103])
 def test_scan_batches_is_the_scan_and_reports_the_schedule(num_batches):
     """A toy step: the same carry and outputs as lax.scan, on_batches called at the hand
@@ -148,8 +171,8 @@ def test_2d_epoch_with_progress_equals_without(data):
 def _history(run_dir):
     with open(run_dir / "history.jsonl") as handle:
         rows = [json.loads(line) for line in handle]
-    return [{k: v for k, v in r.items() if k not in ("wall_seconds", "train_mazes_per_second")}
-            for r in rows]
+    timing = ("wall_seconds", "cpu_seconds", "train_mazes_per_second")
+    return [{k: v for k, v in r.items() if k not in timing} for r in rows]
 
 
 def test_fit_with_progress_equals_quiet_and_prints_batches_without_tqdm(

@@ -44,7 +44,8 @@ def test_unknown_cell_is_named(capsys):
 
 
 def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0,
-               data="/somewhere/news_15x15_25000_5000_5000_seed0.npz", config_extra=None):
+               data="/somewhere/news_15x15_25000_5000_5000_seed0.npz", config_extra=None,
+               cpu_seconds=None):
     run = root / "run" / name
     run.mkdir(parents=True)
     config = {"planner": planner, "epochs": epochs, **(config_extra or {})}
@@ -52,8 +53,10 @@ def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0
         "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15, "seed": seed,
         "data": data}
     (run / "config.json").write_text(json.dumps(record))
+    timing = {"wall_seconds": 1800.0} if cpu_seconds is None else {
+        "wall_seconds": 1800.0, "cpu_seconds": cpu_seconds}
     (run / "history.jsonl").write_text("".join(
-        json.dumps({"epoch": i + 1, "val_opt": v, "wall_seconds": 1800.0}) + "\n"
+        json.dumps({"epoch": i + 1, "val_opt": v, **timing}) + "\n"
         for i, v in enumerate(curve)))
     if summary:
         (run / "summary.json").write_text(json.dumps(summary))
@@ -64,7 +67,7 @@ def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0
 def test_publish_and_the_report_section(tmp_path):
     gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11}
     done = _fake_cell(tmp_path, "gppn-news-k20-f11", gppn, 2, [0.8, 0.93],
-                      {"test_opt": 0.95, "test_suc": 0.96})
+                      {"test_opt": 0.95, "test_suc": 0.96}, cpu_seconds=3420.0)
     assert sorted(p.name for p in done.iterdir()) == ["config.json", "device.json",
                                                       "history.jsonl", "summary.json"]
     assert json.loads((done / "device.json").read_text()) == {
@@ -83,16 +86,18 @@ def test_publish_and_the_report_section(tmp_path):
     text = report.paper_cells_section(str(tmp_path / "results"))
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
-    # GPPN NEWS K=20 F=11: Table 2 says 99.2; Table 6 says 1/1/3/5 epochs
-    assert rows["gppn-news-k20-f11"] == ["done 2/2", "NVIDIA H100 80GB HBM3", "1.0", "93.0",
+    # GPPN NEWS K=20 F=11: Table 2 says 99.2; Table 6 says 1/1/3/5 epochs; 3420 CPU seconds
+    # in each 1800 s epoch: 1.9 cores
+    assert rows["gppn-news-k20-f11"] == ["done 2/2", "NVIDIA H100 80GB HBM3", "1.0", "1.9",
+                                         "93.0",
                                          "95.0 / 96.0", "99.2",
                                          "1 (1)", "1 (1)", "2 (3)", "-- (5)"]
     # VIN NEWS K=20 F=5: Table 2 93.9; Table 6 1/6/17/-- (never reached)
     # another learning rate: the paper's Table 9 cell (VIN NEWS at 1e-2: 2.9), and no Table 6
     # epochs, which are at 1e-3
-    assert rows["vin-news-k20-f5-lr0.01"][4:] == ["31.0 / 33.0", "2.9", "-- (--)", "-- (--)",
+    assert rows["vin-news-k20-f5-lr0.01"][5:] == ["31.0 / 33.0", "2.9", "-- (--)", "-- (--)",
                                                  "-- (--)", "-- (--)"]
-    assert rows["vin-news-k20-f5"] == ["running 1/30", "cpu", "0.5", "40.0", "--", "93.9",
+    assert rows["vin-news-k20-f5"] == ["running 1/30", "cpu", "0.5", "--", "40.0", "--", "93.9",
                                        "-- (1)", "-- (6)", "-- (17)", "-- (--)"]
 
 
