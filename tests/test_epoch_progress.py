@@ -107,13 +107,15 @@ def test_epoch_timing_summaries_by_hand():
 
 
 def test_epoch_clock_counts_cpu_seconds_apart_from_waiting():
-    """A busy 0.3 s costs about 0.3 CPU seconds, a 0.3 s sleep about none; cores_used is CPU
-    over wall seconds of the rows that have cpu_seconds (rows of old runs have none)."""
+    """Work of 0.3 CPU seconds counts at least 0.3, a 0.3 s sleep next to none (both hold on
+    a loaded machine: the busy loop runs until the process has used its 0.3 CPU seconds);
+    cores_used is CPU over wall seconds of the rows that have cpu_seconds (old runs' have
+    none)."""
     import time
 
     busy = run_lib.EpochClock()
-    end = time.perf_counter() + 0.3
-    while time.perf_counter() < end:
+    end = time.process_time() + 0.3
+    while time.process_time() < end:
         pass
     busy = busy.fields(mazes=600)
     idle = run_lib.EpochClock()
@@ -121,7 +123,7 @@ def test_epoch_clock_counts_cpu_seconds_apart_from_waiting():
     idle = idle.fields(mazes=600)
     assert set(busy) == {"wall_seconds", "cpu_seconds", "train_mazes_per_second"}
     assert busy["wall_seconds"] >= 0.3 and idle["wall_seconds"] >= 0.3
-    assert busy["cpu_seconds"] > 0.2 and idle["cpu_seconds"] < 0.1
+    assert busy["cpu_seconds"] >= 0.3 and idle["cpu_seconds"] < 0.1
     assert busy["train_mazes_per_second"] == 600 / busy["wall_seconds"]
     rows = [{"wall_seconds": 100.0, "cpu_seconds": 190.0}, {"wall_seconds": 300.0},
             {"wall_seconds": 100.0, "cpu_seconds": 110.0}]
