@@ -138,9 +138,11 @@ def paper_cells_section(root: str, tables=None) -> str:
             "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
             "(paper's Table 6 in parentheses, at its best (K, F) and lr 1e-3 only; -- not "
             "reached in the epochs run). Hours: training epochs' wall time, evaluation "
-            "excluded. Cores: the epochs' CPU seconds over their wall seconds (-- for cells "
-            "run before it was recorded); below the machine's cores, other work shared it "
-            "and the hours are longer than the cell's own.\n\n" + table + spread)
+            "excluded. Cores: the epochs' CPU seconds over their wall seconds (the host's CPU "
+            "on an accelerator; -- for cells run before it was recorded); a figure well "
+            "under what the machine gives a run alone (experiments/PERFORMANCE.md) means "
+            "other work shared it, and the hours are longer than the cell's own.\n\n"
+            + table + spread)
 
 
 def _same_but_seed(config: dict) -> str:
