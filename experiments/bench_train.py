@@ -93,6 +93,8 @@ VARIANTS = {
     "vin-whole-batch": (VIN, 1 << 30),
     "vin-bf16": (dataclasses.replace(VIN, dtype="bfloat16"), 0),
     "hypervin": (PlannerConfig(model="hypervin", k=20, f=3), 0),
+    # the paper's Hyper-VIN table (and the paper-scale cell): half the hidden sizes
+    "hypervin-half": (PlannerConfig(model="hypervin", k=20, f=3, l_h=75, l_q=300), 0),
 }
 
 

@@ -429,10 +429,31 @@ def test_vin_custom_backward_matches_autodiff(mechanism):
                  loss_grads(fast, params, mazes, goals), want)
 
 
-def test_custom_backward_under_vmap():
+@pytest.mark.parametrize("mechanism", ["news", "diffdrive"])
+def test_hypervin_custom_backward_matches_autodiff(mechanism):
+    """The hand-written backward pass (one channel per max, gathered kernel columns, one
+    contraction over the steps) against JAX's through the same forward, K=4: three maxes
+    after v¹, and an 8 x 8 maze whose cells all get their own kernels."""
+    mech = get_mechanism(mechanism)
+    mazes, goals = inputs(mechanism, size=8)
+    fast = HyperVIN(mech.num_actions, mech.num_orientations, k=4, f=3, l_h=6, l_q=5,
+                    impl="custom")
+    params = init(fast, mazes, goals)
+    want = loss_grads(dataclasses.replace(fast, impl="autodiff"), params, mazes, goals)
+    got = loss_grads(fast, params, mazes, goals)
+    for path, w in jax.tree_util.tree_leaves_with_path(want):
+        g = functools.reduce(lambda t, k: t[k.key], path, got)
+        assert float(np.abs(w).max()) > 0, jax.tree_util.keystr(path)
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5 * float(np.abs(w).max()),
+                                   err_msg=jax.tree_util.keystr(path))
+
+
+@pytest.mark.parametrize("model", ["vin", "hypervin"])
+def test_custom_backward_under_vmap(model):
     """Training many seeds at once vmaps the hand-written backward pass (VIN's has the
-    gathers and scatter-adds; GPPN's is only dots and elementwise maths)."""
-    planner = make_planner(PlannerConfig(model="vin", k=3, f=3, l_h=6, l_q=4))
+    gathers and scatter-adds, Hyper-VIN's gathers and one-hot cotangents; GPPN's is only dots
+    and elementwise maths)."""
+    planner = make_planner(PlannerConfig(model=model, k=3, f=3, l_h=6, l_q=4))
     mazes, goals = inputs("news", size=6)
     seeds = [init(planner, mazes, goals, seed=s) for s in (1, 2)]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *seeds)

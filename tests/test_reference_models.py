@@ -81,10 +81,11 @@ CASES = (("news", 8), ("moore", 7), ("diffdrive", 8))
 
 @pytest.mark.parametrize("mechanism,size", CASES)
 @pytest.mark.parametrize("name,impl", [(name, impl) for name in PLANNERS
-                                       for impl in (FORMS if name != "hypervin" else ("auto",))])
+                                       for impl in (FORMS if name != "hypervin"
+                                                    else ("custom", "autodiff"))])
 def test_forms_match_reference(name, impl, mechanism, size):
     """Logits and all parameter gradients of each optimised form ("custom", "conv",
-    "autodiff"; Hyper-VIN has one) equal the reference's."""
+    "autodiff"; Hyper-VIN's "conv" is its "autodiff") equal the reference's."""
     mazes, goals = inputs(mechanism, batch=2, size=size, seed=size)
     reference = make_planner(config(name, mechanism, "reference"))
     params = init(reference, mazes, goals, seed=size)

@@ -26,7 +26,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 # Every recurrence form: (model, the module's impl or None, GPPN gate).
 FORMS = [("gppn", "custom", "single"), ("gppn", "autodiff", "single"),
          ("gppn", "conv", "single"), ("gppn", None, "full"), ("vin", "custom", "single"),
-         ("vin", "autodiff", "single"), ("vin", "conv", "single"), ("hypervin", None, "single")]
+         ("vin", "autodiff", "single"), ("vin", "conv", "single"), ("hypervin", "custom", "single"),
+         ("hypervin", "autodiff", "single")]
 
 
 def planner(model, impl, gate, k, remat):
@@ -73,7 +74,7 @@ def test_remat_gives_the_same_logits_and_gradients(model, impl, gate):
 def test_remat_value_iteration_remainders(model, k, remat):
     """The remaining segment layouts for the autodiff value iteration (VIN "conv" and
     Hyper-VIN; the GPPN custom form runs them all in the test above)."""
-    impl = "conv" if model == "vin" else None
+    impl = "conv" if model == "vin" else "autodiff"
     mazes, goals = inputs("news", batch=2, size=6)
     base = planner(model, impl, "single", k, 0)
     params = init(base, mazes, goals)

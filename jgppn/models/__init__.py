@@ -30,8 +30,7 @@ def make_planner(config: PlannerConfig) -> nn.Module:
     ``config.impl`` "reference" builds the plain modules of :mod:`jgppn.models.reference`
     (same parameters; they ignore ``unroll`` and ``remat``, speed and memory only); any
     other value is passed to the optimised module, which resolves "auto" for the backend it
-    is traced on (:func:`resolve_impl`). Hyper-VIN has one optimised form, so only
-    "reference" changes it.
+    is traced on (:func:`resolve_impl`).
     """
     if config.impl == "reference":
         plain = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
@@ -47,7 +46,7 @@ def make_planner(config: PlannerConfig) -> nn.Module:
     if config.model == "vin":
         return VIN(l_q=config.l_q, impl=config.impl, **common)
     if config.model == "hypervin":
-        return HyperVIN(l_q=config.l_q, **common)
+        return HyperVIN(l_q=config.l_q, impl=config.impl, **common)
     return GPPN(gate=config.gppn_gate, impl=config.impl, **common)
 
 

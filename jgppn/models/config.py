@@ -41,8 +41,8 @@ class PlannerConfig:
 
       - "custom": F×F convolutions as patch matmuls (GPPN's single gate: one fused matmul of h
         with ``[w_hh | taps of conv_x]``, then a shifted sum), hand-written backward passes
-        for GPPN's single gate and VIN. The fast form on CPU, where XLA runs a convolution's
-        kernel gradient inside a loop as a naive convolution.
+        for GPPN's single gate, VIN and Hyper-VIN. The fast form on CPU, where XLA runs a
+        convolution's kernel gradient inside a loop as a naive convolution.
       - "conv": the recurrent convolutions by ``lax.conv_general_dilated`` (cuDNN on GPU,
         the MXU's native op on TPU), differentiated by JAX.
       - "autodiff": the "custom" forward, differentiated by JAX (a check of the hand-written
@@ -55,8 +55,8 @@ class PlannerConfig:
         and "custom"'s fused matmul and hand-written backward were tuned against XLA:CPU
         only; the device benchmark (``experiments/bench_models.py``) times both.
 
-      Hyper-VIN has one optimised form (its per-cell kernels are not a convolution), so every
-      value but "reference" runs the same code for it.
+      Hyper-VIN's per-cell kernels are not a convolution: "custom" is its hand-written
+      backward pass, "conv" and "autodiff" the same forward differentiated by JAX.
     """
 
     model: str = "gppn"
@@ -140,8 +140,8 @@ def resolve_impl(config: PlannerConfig, backend: str | None = None) -> str:
 
 
 def module_impl(impl: str, backend: str | None = None) -> str:
-    """:func:`impl_for_backend` for the optimised modules (GPPN, VIN), which run "custom",
-    "conv" and "autodiff"; "reference" is the separate modules of
+    """:func:`impl_for_backend` for the optimised modules (GPPN, VIN, Hyper-VIN), which run
+    "custom", "conv" and "autodiff"; "reference" is the separate modules of
     :mod:`jgppn.models.reference`, which ``make_planner`` builds."""
     impl = impl_for_backend(impl, backend)
     if impl == "reference":

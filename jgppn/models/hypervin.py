@@ -15,9 +15,20 @@ VIN's orientation-major order. Then, with P(·) the F×F patches of a map,
 
 All parameters use PyTorch default init. The per-cell kernels cost S²·F²·2O·l_q·O numbers per
 maze, so keep ``l_q`` small (the paper halved the hidden sizes and used F=3 for this model).
+
+``impl`` (same maths, speed only): "custom" (the default on CPU) back-propagates through the
+recurrence by hand (:func:`value_recurrence`): each max passes its gradient to one channel,
+so a step's adjoint gathers one kernel column per orientation instead of reading, and
+adding to, a dense ``[F·F·O, l_q·O]`` kernel gradient at every cell. "autodiff" (and "conv",
+the default on accelerators: Hyper-VIN has no convolution to hand to cuDNN) is the same
+forward differentiated by JAX; "reference" is
+:class:`jgppn.models.reference.ReferenceHyperVIN`. The measurement behind "custom" is in
+experiments/PERFORMANCE.md.
 """
 
 from __future__ import annotations
+
+import functools
 
 import flax.linen as nn
 import jax
@@ -27,70 +38,164 @@ from jgppn.models.common import (
     Conv,
     OptimisedPlannerBase,
     conv2d_pair,
-    extract_patches,
+    fold_patches,
     planner_inputs,
     to_logits,
 )
+from jgppn.models.config import module_impl
 from jgppn.models.remat import checkpointed_steps, segment_length
-from jgppn.models.vin import channel_max
+from jgppn.models.vin_sparse import _max_argmax, flat_patches
 
 
 def patch_matmul(patches, kernels):
-    """Per-cell matmul: [B,S,S,P] x [B,S,S,P,C] -> [B,S,S,C] (float32).
+    """Per-cell matmul: [..., P] x [..., P, C] -> [..., C] (float32).
 
     Written as a broadcast product and a sum over P (one fused loop); the equivalent batched
-    dot (B·S·S batches of [1,P]x[P,C]) took twice as long to compile on CPU.
+    dot (one [1,P]x[P,C] per cell) took twice as long to compile on CPU.
     """
     prod = patches[..., :, None].astype(jnp.float32) * kernels.astype(jnp.float32)
     return prod.sum(axis=-2)
 
 
+# The recurrence on N = B·S·S rows of ``grid`` = (B, S, S): pr = P(r) [N, F·F·O], per-cell
+# kernels w_r, w_v [N, F·F·O, l_q·O]; -> the final q [N, l_q·O] (float32).
+
+def _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll):
+    """q and what the hand-written backward pass keeps: v¹..v^(K−1) and each max's channel
+    (2·O numbers per cell and step), v^K; -> (q, residuals, v¹..v^K [K,N,O])."""
+    dt = w_v.dtype
+    q_r = patch_matmul(pr, w_r)
+
+    def body(v, _):
+        v_next, idx = _max_argmax(q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v), o)
+        return v_next, (v, idx)
+
+    v1, idx1 = _max_argmax(q_r, o)
+    v, (vs, idxs) = jax.lax.scan(body, v1, None, length=k - 1, unroll=unroll)
+    q = q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
+    return q, (pr, w_r, w_v, idx1, vs, idxs, v), jnp.concatenate([vs, v[None]], axis=0)
+
+
+def value_autodiff(pr, w_r, w_v, k, grid, f, o, unroll, segment):
+    """:func:`_value_fwd`'s q (the same maths, for JAX to differentiate), the K−1 updates
+    checkpointed every ``segment`` steps (0: not at all, see
+    :func:`~jgppn.models.remat.checkpointed_steps`)."""
+    dt = w_v.dtype
+    q_r = patch_matmul(pr, w_r)
+
+    def run(v, n):
+        def body(v, _):
+            q = q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
+            return q.reshape(q.shape[0], o, -1).max(axis=-1), None
+
+        return jax.lax.scan(body, v, None, length=n, unroll=unroll)[0]
+
+    v = checkpointed_steps(run, q_r.reshape(q_r.shape[0], o, -1).max(axis=-1), k - 1, segment)
+    return q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
+def value_recurrence(pr, w_r, w_v, k: int, grid: tuple, f: int, o: int, unroll: int):
+    """Final q [N, l_q·O] of the Hyper-VIN recurrence (see :func:`_value_fwd`).
+
+    The backward pass uses that each max passes its gradient to one channel (the first
+    maximal one, as PyTorch's max does): a step's cotangent of q is one entry per orientation,
+    so the step's adjoint gathers those kernel columns, and the kernel gradients get those
+    columns by scatter-adds after the loop; only the final q's cotangent is dense.
+    """
+    return _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll)[0]
+
+
+def _value_vjp_fwd(pr, w_r, w_v, k, grid, f, o, unroll):
+    q, saved, _ = _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll)
+    return q, saved
+
+
+def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
+    pr, w_r, w_v, idx1, vs, idxs, v_last = saved
+    n, c = dq.shape
+    offsets = jnp.arange(o, dtype=jnp.int32) * (c // o)
+    dq = dq.astype(jnp.float32)
+
+    def fold(dp):
+        return fold_patches(dp.reshape(*grid, -1), f).reshape(n, o)
+
+    # The final q = q_R + P(v^K)·W_V: a dense cotangent.
+    dv = fold(jnp.einsum("npc,nc->np", w_v, dq, preferred_element_type=jnp.float32))
+
+    def body(dv, cols):
+        # v^(k+1) = max(q_R + P(v^k)·W_V) sends dv to column cols of q (one per orientation),
+        # hence to P(v^k) through those columns of W_V only.
+        w_cols = jnp.take_along_axis(w_v, cols[:, None, :], axis=2).astype(jnp.float32)
+        return fold(jnp.einsum("npo,no->np", w_cols, dv)), dv
+
+    cols = idxs + offsets  # [K−1, N, O]
+    dv1, dvs = jax.lax.scan(body, dv, cols, reverse=True, unroll=unroll)
+
+    # Each max's cotangent of q is dv at its columns: scatter-adds of (K−1)·N·O entries (a
+    # dense [K, N, C] stack summed over K instead ran XLA:CPU's slow major-axis reduction).
+    rows = jnp.arange(n, dtype=jnp.int32)[:, None]
+    dq_r = dq.at[rows, jnp.concatenate([cols, (idx1 + offsets)[None]], axis=0)].add(
+        jnp.concatenate([dvs, dv1[None]], axis=0))  # q_R is in every q-map, v¹'s max too
+    # dW_V = Σ over the q-maps that read v of P(v)ᵀ·dq: dense for the final q, one column per
+    # orientation for each of the K−1 updates.
+    p_in = jax.vmap(lambda v: flat_patches(v, grid, f, jnp.float32))(vs)  # [K−1, N, P]
+    p_last = flat_patches(v_last, grid, f, jnp.float32)
+    taps = jnp.arange(p_last.shape[1], dtype=jnp.int32)
+    dw_v = (p_last[:, :, None] * dq[:, None, :]).at[rows[..., None], taps, cols[..., None]].add(
+        dvs[..., None] * p_in[:, :, None, :])
+    pr32 = pr.astype(jnp.float32)
+    dw_r = pr32[:, :, None] * dq_r[:, None, :]
+    dpr = jnp.einsum("npc,nc->np", w_r, dq_r, preferred_element_type=jnp.float32)
+    return dpr.astype(pr.dtype), dw_r.astype(w_r.dtype), dw_v.astype(w_v.dtype)
+
+
+value_recurrence.defvjp(_value_vjp_fwd, _value_vjp_bwd)
+
+
 class HyperVIN(OptimisedPlannerBase):
     """Hyper-VIN planner; same call signature and outputs as :class:`~jgppn.models.vin.VIN`.
 
+    ``impl``: "custom", "autodiff" or "conv" (the last two the same code here), "auto" per
+    backend (see the module docstring and ``PlannerConfig.impl``).
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
     updates as segments of n (the last one shorter when n does not divide K−1), each under
     ``jax.checkpoint`` (JAX differentiates each segment's scan); -1 uses n = round(√K).
-    ``return_intermediates`` (no gradients taken) ignores it.
+    It applies to "autodiff"; "custom" ignores it, its backward pass keeping only v^k and the
+    max's channel per step. ``return_intermediates`` (no gradients taken) ignores it too.
     """
 
     f: int = 3
     l_q: int = 32
+    impl: str = "auto"
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq, taps = self.l_q * o, f * f * o
         x = planner_inputs(mazes, goal_maps, o, dt)
+        grid = x.shape[:3]
         k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
         k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
         r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
 
         hyper = nn.relu(Conv(self.l_h, 3, o + 1, dtype=dt, name="hyper_hidden")(x))
         w = Conv(2 * taps * cq, 1, self.l_h, dtype=dt, name="hyper_out")(hyper)
-        w = w.reshape(*w.shape[:3], 2 * taps, cq).astype(dt)
-        w_r, w_v = w[..., :taps, :], w[..., taps:, :]
+        w = w.reshape(-1, 2 * taps, cq).astype(dt)
+        w_r, w_v = w[:, :taps, :], w[:, taps:, :]
 
-        q_r = patch_matmul(extract_patches(r.astype(dt), f), w_r)
-
-        def q_of(v):
-            return q_r + patch_matmul(extract_patches(v.astype(dt), f), w_v)
-
-        def step(v, _):
-            v = channel_max(q_of(v), o)
-            return v, v
-
-        v1 = channel_max(q_r, o)
+        pr = flat_patches(r.reshape(-1, o), grid, f, dt)
+        args = (pr, w_r, w_v, self.k, grid, f, o, self.unroll)
+        vs = None
         if return_intermediates:
-            v, vs = jax.lax.scan(step, v1, None, length=self.k - 1, unroll=self.unroll)
-        else:
-            def run(v, n):
-                return jax.lax.scan(step, v, None, length=n, unroll=self.unroll)[0]
-
-            v = checkpointed_steps(run, v1, self.k - 1, segment_length(self.remat, self.k))
+            q, _, vs = _value_fwd(*args)
+            vs = vs.reshape(self.k, *grid, o)
+        elif module_impl(self.impl) == "custom":
+            q = value_recurrence(*args)
+        else:  # "autodiff" or "conv"
+            q = value_autodiff(*args, segment_length(self.remat, self.k))
         pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
-        logits = to_logits(pi(q_of(v)), self.num_actions, o)
+        logits = to_logits(pi(q.reshape(*grid, cq)), self.num_actions, o)
         if not return_intermediates:
             return logits
-        vs = jnp.concatenate([v1[None], vs], axis=0)
         return logits, {"v": jnp.transpose(vs, (0, 1, 4, 2, 3)).astype(jnp.float32)}
