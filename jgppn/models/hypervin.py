@@ -43,8 +43,13 @@ from jgppn.models.common import (
     to_logits,
 )
 from jgppn.models.config import module_impl
-from jgppn.models.remat import checkpointed_steps, segment_length
-from jgppn.models.vin_sparse import _max_argmax, flat_patches
+from jgppn.models.remat import segment_length
+from jgppn.models.vin_sparse import (
+    flat_patches,
+    sparse_recurrence,
+    value_autodiff,
+    value_forward,
+)
 
 
 def patch_matmul(patches, kernels):
@@ -58,57 +63,9 @@ def patch_matmul(patches, kernels):
 
 
 # The recurrence on N = B·S·S rows of ``grid`` = (B, S, S): pr = P(r) [N, F·F·O], per-cell
-# kernels w_r, w_v [N, F·F·O, l_q·O]; -> the final q [N, l_q·O] (float32).
-
-def _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll):
-    """q and what the hand-written backward pass keeps: v¹..v^(K−1) and each max's channel
-    (2·O numbers per cell and step), v^K; -> (q, residuals, v¹..v^K [K,N,O])."""
-    dt = w_v.dtype
-    q_r = patch_matmul(pr, w_r)
-
-    def body(v, _):
-        v_next, idx = _max_argmax(q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v), o)
-        return v_next, (v, idx)
-
-    v1, idx1 = _max_argmax(q_r, o)
-    v, (vs, idxs) = jax.lax.scan(body, v1, None, length=k - 1, unroll=unroll)
-    q = q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
-    return q, (pr, w_r, w_v, idx1, vs, idxs, v), jnp.concatenate([vs, v[None]], axis=0)
-
-
-def value_autodiff(pr, w_r, w_v, k, grid, f, o, unroll, segment):
-    """:func:`_value_fwd`'s q (the same maths, for JAX to differentiate), the K−1 updates
-    checkpointed every ``segment`` steps (0: not at all, see
-    :func:`~jgppn.models.remat.checkpointed_steps`)."""
-    dt = w_v.dtype
-    q_r = patch_matmul(pr, w_r)
-
-    def run(v, n):
-        def body(v, _):
-            q = q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
-            return q.reshape(q.shape[0], o, -1).max(axis=-1), None
-
-        return jax.lax.scan(body, v, None, length=n, unroll=unroll)[0]
-
-    v = checkpointed_steps(run, q_r.reshape(q_r.shape[0], o, -1).max(axis=-1), k - 1, segment)
-    return q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
-def value_recurrence(pr, w_r, w_v, k: int, grid: tuple, f: int, o: int, unroll: int):
-    """Final q [N, l_q·O] of the Hyper-VIN recurrence (see :func:`_value_fwd`).
-
-    The backward pass uses that each max passes its gradient to one channel (the first
-    maximal one, as PyTorch's max does): a step's cotangent of q is one entry per orientation,
-    so the step's adjoint gathers those kernel columns, and the kernel gradients get those
-    columns by scatter-adds after the loop; only the final q's cotangent is dense.
-    """
-    return _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll)[0]
-
-
-def _value_vjp_fwd(pr, w_r, w_v, k, grid, f, o, unroll):
-    q, saved, _ = _value_fwd(pr, w_r, w_v, k, grid, f, o, unroll)
-    return q, saved
+# kernels w_r, w_v [N, F·F·O, l_q·O]; -> the final q [N, l_q·O] (float32). VIN's forward
+# (:func:`~jgppn.models.vin_sparse.value_forward`) with the per-cell product for each q-conv.
+_value_fwd = functools.partial(value_forward, apply=patch_matmul)
 
 
 def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
@@ -150,7 +107,15 @@ def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
     return dpr.astype(pr.dtype), dw_r.astype(w_r.dtype), dw_v.astype(w_v.dtype)
 
 
-value_recurrence.defvjp(_value_vjp_fwd, _value_vjp_bwd)
+value_recurrence = sparse_recurrence(_value_vjp_bwd, patch_matmul, doc="""Final q [N, l_q·O] of
+    the Hyper-VIN recurrence (see :func:`_value_fwd`); arguments ``(pr, w_r, w_v, k, grid, f,
+    o, unroll)``.
+
+    The backward pass uses that each max passes its gradient to one channel (the first
+    maximal one, as PyTorch's max does): a step's cotangent of q is one entry per orientation,
+    so the step's adjoint gathers those kernel columns, and the kernel gradients get those
+    columns by scatter-adds after the loop; only the final q's cotangent is dense.
+    """)
 
 
 class HyperVIN(OptimisedPlannerBase):
@@ -193,7 +158,7 @@ class HyperVIN(OptimisedPlannerBase):
         elif module_impl(self.impl) == "custom":
             q = value_recurrence(*args)
         else:  # "autodiff" or "conv"
-            q = value_autodiff(*args, segment_length(self.remat, self.k))
+            q = value_autodiff(*args, segment_length(self.remat, self.k), apply=patch_matmul)
         pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
         logits = to_logits(pi(q.reshape(*grid, cq)), self.num_actions, o)
         if not return_intermediates:

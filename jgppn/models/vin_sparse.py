@@ -45,52 +45,59 @@ def flat_patches(v, grid, f, dt):
     return p.reshape(v.shape[0], -1)
 
 
-def _value_fwd(pr, wq, w, k, grid, f, o, unroll):
-    """The K value maps and the final q, from patches of r [N,F·F·O] and flat kernels
-    ``wq, w [F·F·O, l_q·O]``: -> (q_final [N,l_q·O] f32, residuals, v¹..v^K [K,N,O])."""
+def value_forward(pr, wq, w, k, grid, f, o, unroll, apply=dense):
+    """The K value maps and the final q, from patches of r [N,F·F·O] and the kernels ``wq, w``:
+    -> (q_final [N,l_q·O] f32, residuals, v¹..v^K [K,N,O]).
+
+    ``apply(patches, kernel)`` is one q-conv: VIN's :func:`~jgppn.models.common.dense` of its
+    shared ``[F·F·O, l_q·O]`` kernels, or Hyper-VIN's per-cell product with its
+    ``[N, F·F·O, l_q·O]`` ones (:func:`jgppn.models.hypervin.patch_matmul`). The residuals are
+    what the hand-written backward passes keep: v¹..v^(K−1) and each max's channel, v^K."""
     dt = w.dtype
-    q_r = dense(pr, wq)
+    q_r = apply(pr, wq)
 
     def body(v, _):
-        v_next, idx = _max_argmax(q_r + dense(flat_patches(v, grid, f, dt), w), o)
+        v_next, idx = _max_argmax(q_r + apply(flat_patches(v, grid, f, dt), w), o)
         return v_next, (v, idx)
 
     v1, idx1 = _max_argmax(q_r, o)
     v, (vs, idxs) = jax.lax.scan(body, v1, None, length=k - 1, unroll=unroll)
-    q = q_r + dense(flat_patches(v, grid, f, dt), w)
+    q = q_r + apply(flat_patches(v, grid, f, dt), w)
     return q, (pr, wq, w, idx1, vs, idxs, v), jnp.concatenate([vs, v[None]], axis=0)
 
 
-def value_autodiff(pr, wq, w, k, grid, f, o, unroll, segment):
-    """:func:`_value_fwd`'s q_final (the same maths, for JAX to differentiate), its K−1
+def value_autodiff(pr, wq, w, k, grid, f, o, unroll, segment, apply=dense):
+    """:func:`value_forward`'s q_final (the same maths, for JAX to differentiate), its K−1
     updates checkpointed every ``segment`` steps (0: not at all, see
     :func:`~jgppn.models.remat.checkpointed_steps`)."""
-    q_r = dense(pr, wq)
+    q_r = apply(pr, wq)
 
     def run(v, n):
         def body(v, _):
-            return _max_argmax(q_r + dense(flat_patches(v, grid, f, w.dtype), w), o)[0], None
+            return _max_argmax(q_r + apply(flat_patches(v, grid, f, w.dtype), w), o)[0], None
 
         return jax.lax.scan(body, v, None, length=n, unroll=unroll)[0]
 
     v = checkpointed_steps(run, _max_argmax(q_r, o)[0], k - 1, segment)
-    return q_r + dense(flat_patches(v, grid, f, w.dtype), w)
+    return q_r + apply(flat_patches(v, grid, f, w.dtype), w)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
-def value_recurrence(pr, wq, w, k: int, grid: tuple, f: int, o: int, unroll: int):
-    """Final q [N, l_q·O] of the VIN recurrence (see :func:`_value_fwd`).
+def sparse_recurrence(backward, apply=dense, doc: str = ""):
+    """``f(pr, wq, w, k, grid, f, o, unroll)`` -> :func:`value_forward`'s final q with ``apply``,
+    differentiated by ``backward(k, grid, f, o, unroll, residuals, dq)`` -> (dpr, dwq, dw)
+    (a :func:`jax.custom_vjp`; the last five arguments static), with docstring ``doc``."""
 
-    The backward pass uses that each max passes its gradient to one channel (the first
-    maximal one, as PyTorch's max does): per iteration it gathers kernel rows and
-    scatter-adds into the kernel gradients instead of materialising dense [N, l_q·O] maps.
-    """
-    return _value_fwd(pr, wq, w, k, grid, f, o, unroll)[0]
+    @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
+    def recurrence(pr, wq, w, k: int, grid: tuple, f: int, o: int, unroll: int):
+        return value_forward(pr, wq, w, k, grid, f, o, unroll, apply)[0]
 
+    def forward(pr, wq, w, k, grid, f, o, unroll):
+        q, saved, _ = value_forward(pr, wq, w, k, grid, f, o, unroll, apply)
+        return q, saved
 
-def _value_vjp_fwd(pr, wq, w, k, grid, f, o, unroll):
-    q, saved, _ = _value_fwd(pr, wq, w, k, grid, f, o, unroll)
-    return q, saved
+    recurrence.defvjp(forward, backward)
+    recurrence.__doc__ = doc
+    return recurrence
 
 
 def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
@@ -129,11 +136,17 @@ def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
     return dpr.astype(dt), dwq_t.T.astype(dt), dw_t.T.astype(dt)
 
 
-value_recurrence.defvjp(_value_vjp_fwd, _value_vjp_bwd)
+value_recurrence = sparse_recurrence(_value_vjp_bwd, doc="""Final q [N, l_q·O] of the VIN
+    recurrence (see :func:`value_forward`); arguments ``(pr, wq, w, k, grid, f, o, unroll)``.
+
+    The backward pass uses that each max passes its gradient to one channel (the first
+    maximal one, as PyTorch's max does): per iteration it gathers kernel rows and
+    scatter-adds into the kernel gradients instead of materialising dense [N, l_q·O] maps.
+    """)
 
 
 def value_maps(pr, wq, w, k: int, grid: tuple, f: int, o: int, unroll: int):
     """Forward only, keeping the value maps: -> (q_final [N,l_q·O] float32,
     v¹..v^K [K,N,O]); arguments as :func:`value_recurrence`'s."""
-    q, _, vs = _value_fwd(pr, wq, w, k, grid, f, o, unroll)
+    q, _, vs = value_forward(pr, wq, w, k, grid, f, o, unroll)
     return q, vs
