@@ -239,8 +239,7 @@ def train_variants(sizes: Sizes) -> list[tuple[str, str, str, bool]]:
             ("gppn", "tf32", impls[0], True), ("hypervin", "bfloat16", impls[0], False)]
     rows = []  # most telling first, as the budget may stop the list: GPPN, VIN, Hyper-VIN
     for name in ("gppn", "vin", "hypervin"):
-        forms = impls if name != "hypervin" else impls[:1]  # Hyper-VIN has one form
-        rows += [(name, "tf32", impl, False) for impl in forms]
+        rows += [(name, "tf32", impl, False) for impl in impls]
         if name == "gppn":
             rows.append((name, "tf32", impls[0], True))
         rows += [(name, precision, impls[0], False) for precision in ("float32", "bfloat16")]
