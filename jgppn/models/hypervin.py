@@ -69,6 +69,8 @@ _value_fwd = functools.partial(value_forward, apply=patch_matmul)
 
 
 def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
+    """Cotangents of (pr, w_r, w_v) from that of the final q [N, l_q·O] and
+    :func:`_value_fwd`'s residuals (v¹..v^(K−1), each max's channels, v^K)."""
     pr, w_r, w_v, idx1, vs, idxs, v_last = saved
     n, c = dq.shape
     offsets = jnp.arange(o, dtype=jnp.int32) * (c // o)
@@ -90,7 +92,8 @@ def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
     dv1, dvs = jax.lax.scan(body, dv, cols, reverse=True, unroll=unroll)
 
     # Each max's cotangent of q is dv at its columns: scatter-adds of (K−1)·N·O entries (a
-    # dense [K, N, C] stack summed over K instead ran XLA:CPU's slow major-axis reduction).
+    # dense [K, N, C] stack summed over K instead ran XLA:CPU's slow major-axis reduction;
+    # experiments/PERFORMANCE.md).
     rows = jnp.arange(n, dtype=jnp.int32)[:, None]
     dq_r = dq.at[rows, jnp.concatenate([cols, (idx1 + offsets)[None]], axis=0)].add(
         jnp.concatenate([dvs, dv1[None]], axis=0))  # q_R is in every q-map, v¹'s max too
