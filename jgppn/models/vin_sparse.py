@@ -14,6 +14,10 @@ patch matmul, the argmax is a second float max (:func:`_max_argmax`), and
 max passes its gradient to one channel. The measurements behind these choices are in
 experiments/PERFORMANCE.md; the model itself and its readable ``impl="conv"`` form are in
 :mod:`jgppn.models.vin`.
+
+Hyper-VIN (:mod:`jgppn.models.hypervin`) runs the same recurrence with per-cell kernels: it
+passes its per-cell product as :func:`value_forward`'s ``apply`` and its own backward pass to
+:func:`sparse_recurrence`.
 """
 
 from __future__ import annotations
