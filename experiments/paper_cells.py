@@ -78,8 +78,8 @@ class Cell:
 
 # Most important first (the paper-scale issue's order): Table 6's GPPN at its best (K, F) per
 # kernel, VIN's best NEWS cell for the paper's 30 epochs and its seeds, Table 9's learning
-# rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes), the rest of Table 6, and
-# GPPN's seeds and learning rates.
+# rates, VIN's K at F=5, then Hyper-VIN (Table 10's halved sizes), the rest of Table 6,
+# GPPN's seeds and learning rates, and the rest of Table 10.
 CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 6 GPPN NEWS at the paper's best (K, F)"),
     Cell("vin", "news", 20, 5, 30, "Table 2/6 VIN NEWS at the paper's best (K, F)"),
@@ -104,6 +104,14 @@ CELLS = (
     Cell("gppn", "news", 20, 11, 8, "Table 5 GPPN NEWS seed 2", seed=2),
     Cell("gppn", "news", 20, 11, 8, "Table 9 GPPN lr 5e-3", lr=5e-3),
     Cell("gppn", "news", 20, 11, 8, "Table 9 GPPN lr 1e-2", lr=1e-2),
+    # Table 10's other rows at its halved widths (l_h 75, l_q 300), for its full 30 epochs,
+    # so that Hyper-VIN is compared with GPPN and VIN at the same widths, and Hyper-VIN's
+    # seeds for the run-to-run spread it reports over 7 runs
+    Cell("vin", "news", 20, 3, 30, "Table 10 VIN (l_h 75, l_q 300, F 3)", l_h=75, l_q=300),
+    Cell("gppn", "news", 20, 11, 30, "Table 10 GPPN (l_h 75, l_q 300, F 11)", l_h=75,
+         l_q=300),
+    Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 1", l_h=75, l_q=300, seed=1),
+    Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 2", l_h=75, l_q=300, seed=2),
 )
 CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
 assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
@@ -196,7 +204,7 @@ def main(argv=None) -> int:
         for cell in CELLS:
             status, hours = progress_of(cell, args.results)
             spent = f"{hours:5.1f} h" if hours is not None else "     --"
-            print(f"{status:6s} {cell.name:34s} {cell.epochs:3d} epochs {spent}  {cell.why}")
+            print(f"{status:6s} {cell.name:38s} {cell.epochs:3d} epochs {spent}  {cell.why}")
         return 0
     if args.next:
         todo = [c for c in CELLS if not is_finished(c, args.results)]

@@ -74,10 +74,24 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
     return "\n".join(lines)
 
 
+def table10_row(tables, planner: dict, mechanism: str, learning_rate: float) -> dict | None:
+    """The paper's Table 10 row (test %Opt / %Suc mean and std over 7 runs) for a cell at its
+    settings: halved widths (l_h 75, l_q 300), K and that model's F, lr 1e-3; None for any
+    other cell."""
+    settings = tables.get("table:hypervin", {}).get("settings", {})
+    name = rp.MODEL_NAMES.get(planner["model"], planner["model"])
+    if ((planner.get("l_h"), planner.get("l_q")) != (75, 300) or planner["k"] != settings.get("K")
+            or planner["f"] != settings.get("F", {}).get(name) or learning_rate != 1e-3):
+        return None
+    rows = rp.paper_rows(tables, "table:hypervin", model=planner["model"], mechanism=mechanism)
+    return rows[0] if len(rows) == 1 else None
+
+
 def paper_cells_section(root: str, tables=None) -> str:
     """Markdown of the paper-scale cells in ``root`` (``experiments.paper_cells``): one row
     per cell, finished or still running, beside the paper's Table 2 cell (test %Opt after 30
-    epochs) and, at the paper's best (K, F), its Table 6 epochs to each validation %Opt."""
+    epochs; Table 9's at another learning rate, Table 10's at its halved widths) and, at the
+    paper's best (K, F), its Table 6 epochs to each validation %Opt."""
     if not os.path.isdir(root):
         return ""
     from jgppn.fileio import read_json, read_jsonl
@@ -95,6 +109,11 @@ def paper_cells_section(root: str, tables=None) -> str:
         summary = read_json(summary_path) if os.path.exists(summary_path) else None
         model, mech, k, f = planner["model"], config["mechanism"], planner["k"], planner["f"]
         best_kf = rp.paper_best_kf(tables, model, mech) if model != "hypervin" else None
+        table10 = table10_row(tables, planner, mech, hparams["learning_rate"])
+        # records written before the widths were recorded are at the main widths
+        main_widths = (planner.get("l_h", 150), planner.get("l_q", 600)) == (150, 600)
+        if not main_widths:
+            best_kf = None  # Table 6's epochs are at the main widths
         curve = [r["val_opt"] for r in history]
         reach = []
         for t in (50, 75, 90, 95):
@@ -103,7 +122,10 @@ def paper_cells_section(root: str, tables=None) -> str:
                                     mechanism=mech, threshold=t)
                      if best_kf == (k, f) and hparams["learning_rate"] == 1e-3 else None)
             reach.append(f"{ours or '--'} ({rp.fmt(paper, 0)})")
-        if hparams["learning_rate"] == 1e-3:  # Table 2's cell; another rate: Table 9's
+        if table10 is not None or model == "hypervin" or not main_widths:
+            # Table 10's cell at its halved widths; no paper cell at other widths
+            paper_opt = table10["opt_mean"] if table10 is not None else None
+        elif hparams["learning_rate"] == 1e-3:  # Table 2's cell; another rate: Table 9's
             paper_opt = rp.paper_value(tables, "table:2d-varying-k-f", model=model,
                                        mechanism=mech, K=k, F=f)
         else:
@@ -134,7 +156,8 @@ def paper_cells_section(root: str, tables=None) -> str:
             "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the "
             "device column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc "
             "of the model selected on validation (finished cells only); paper test %Opt: its "
-            "Table 2 cell, after 30 epochs (Table 9's at a learning rate other than 1e-3). "
+            "Table 2 cell, after 30 epochs (Table 9's at a learning rate other than 1e-3; "
+            "Table 10's mean over 7 runs for a cell at its halved widths, l_h 75 / l_q 300). "
             "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
             "(paper's Table 6 in parentheses, at its best (K, F) and lr 1e-3 only; -- not "
             "reached in the epochs run). Hours: training epochs' wall time, evaluation "
@@ -171,9 +194,16 @@ def seed_spread_section(finished: list, tables) -> str:
         cells = sorted(cells, key=lambda c: c[1]["seed"])
         test = np.array([100 * c[2]["test_opt"] for c in cells])
         val = np.array([100 * max(c[3]) for c in cells])
-        planner = cells[0][1]["config"]["planner"]
-        paper = rp.paper_rows(tables, "table:variance", model=planner["model"].upper(),
-                              mechanism=cells[0][1]["mechanism"], K=planner["k"], split="val")
+        record = cells[0][1]
+        planner, mechanism = record["config"]["planner"], record["mechanism"]
+        table10 = table10_row(tables, planner, mechanism, record["hparams"]["learning_rate"])
+        if table10 is not None:
+            paper = [table10]
+        elif (planner.get("l_h", 150), planner.get("l_q", 600)) != (150, 600):
+            paper = []  # Table 5 is at the main widths
+        else:
+            paper = rp.paper_rows(tables, "table:variance", model=planner["model"],
+                                  mechanism=mechanism, K=planner["k"], split="val")
         paper_text = (f"{rp.fmt(paper[0]['opt_mean'])} ± {rp.fmt(paper[0]['opt_std'])}"
                       if len(paper) == 1 else "--")
         rows.append([", ".join(c[0] for c in cells), ", ".join(str(c[1]["seed"]) for c in cells),
@@ -185,11 +215,13 @@ def seed_spread_section(finished: list, tables) -> str:
     return ("\n\n### Seed spread\n\nFinished cells that differ only in their training seed "
             "(the same dataset, settings and epochs): test %Opt per seed, then the mean ± "
             "standard deviation over the seeds (ddof 1) of test %Opt and of the best "
-            "validation %Opt. The paper's Table 5 gives validation %Opt over 3 runs at its "
-            "best F for that K, trained on 100k mazes: a different dataset size, for the "
-            "size of the spread only.\n\n" + rp.markdown_table(
+            "validation %Opt. The paper's spread: for cells at its main widths, Table 5's "
+            "validation %Opt over 3 runs at its best F for that K, trained on 100k mazes (a "
+            "different dataset size, for the size of the spread only); for cells at Table "
+            "10's halved widths, Table 10's test %Opt over 7 runs on 25k mazes, the same "
+            "setting.\n\n" + rp.markdown_table(
                 ["cells", "seeds", "test %Opt per seed", "test %Opt", "best val %Opt",
-                 "paper Table 5 val %Opt (100k)"], rows))
+                 "paper %Opt (Table 5 val at 100k, or Table 10 test)"], rows))
 
 
 def write_report(out: str, presets=rp.PRESETS, path: str | None = None) -> str:

@@ -20,8 +20,12 @@ def test_cells_run_at_the_papers_settings():
         assert (pc.SIZE, pc.TRAIN, pc.VALID, pc.TEST) == (15, 25000, 5000, 5000)
         hp = cell.hparams()
         assert hp._replace(learning_rate=1e-3) == HParams()  # decay 0.99, eps 1e-6, clip 40
-        if cell.model == "hypervin":  # Table 10's halved sizes
-            assert (config.planner.l_h, config.planner.l_q, config.planner.f) == (75, 300, 3)
+        if cell.model == "hypervin" or "Table 10" in cell.why:  # Table 10's halved sizes
+            table10 = tables["table:hypervin"]["settings"]
+            assert (config.planner.l_h, config.planner.l_q) == (75, 300)
+            assert config.planner.k == table10["K"] == 20
+            assert config.planner.f == table10["F"][rp.MODEL_NAMES[cell.model]]
+            assert (cell.epochs, cell.lr, cell.mechanism) == (30, 1e-3, "news")
         else:
             assert (config.planner.l_h, config.planner.l_q) == (150, 600)
     first = {(c.model, c.mechanism): (c.k, c.f) for c in pc.CELLS if c.lr == 1e-3}
@@ -33,6 +37,10 @@ def test_cells_run_at_the_papers_settings():
                                           "vin-news-k20-f5-authorsdata",
                                           "gppn-news-k20-f11-seed2",
                                           "gppn-news-k20-f11-lr0.01"}
+    # Table 10 at the same widths for all three models, and Hyper-VIN over 3 seeds
+    assert {"vin-news-k20-f3-lh75-lq300", "gppn-news-k20-f11-lh75-lq300",
+            "hypervin-news-k20-f3-seed1-lh75-lq300",
+            "hypervin-news-k20-f3-seed2-lh75-lq300"} <= {c.name for c in pc.CELLS}
     for cell in pc.CELLS:  # GPPN's seed and learning-rate cells match its Table 6 cell
         if cell.model == "gppn" and (cell.seed or cell.lr != 1e-3):
             assert (cell.mechanism, cell.k, cell.f, cell.epochs) == ("news", 20, 11, 8)
@@ -148,6 +156,39 @@ def test_cells_that_differ_only_in_seed_get_a_spread_row(tmp_path):
     # the paper's Table 5, VIN NEWS K=20, validation: 94.3 +- 0.8
     assert rows == [["vin-news-k20-f5, vin-news-k20-f5-seed1, vin-news-k20-f5-seed2", "0, 1, 2",
                      "90.0 / 86.0 / 88.0", "88.0 ± 2.0", "87.0 ± 2.0", "94.3 ± 0.8"]]
+
+
+def test_cells_at_table_10s_widths_are_set_beside_table_10(tmp_path):
+    half = {"l_h": 75, "l_q": 300}
+    gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11, **half}
+    hyper = {"model": "hypervin", "mechanism": "news", "k": 20, "f": 3, **half}
+    _fake_cell(tmp_path, "gppn-news-k20-f11-lh75-lq300", gppn, 30, [0.6, 0.8, 0.91, 0.96],
+               {"test_opt": 0.97, "test_suc": 0.98})
+    for seed, test_opt in ((0, 0.98), (1, 0.70), (2, 0.86)):
+        name = "hypervin-news-k20-f3" + (f"-seed{seed}" if seed else "") + "-lh75-lq300"
+        _fake_cell(tmp_path, name, hyper, 30, [0.5, test_opt], {"test_opt": test_opt,
+                                                              "test_suc": test_opt}, seed=seed)
+    # the same K and F at the main widths, and Table 10's widths at another F: Table 2's
+    # numbers, or none, never Table 10's
+    _fake_cell(tmp_path, "gppn-news-k20-f11", {**gppn, "l_h": 150, "l_q": 600}, 8, [0.8],
+               {"test_opt": 0.97, "test_suc": 0.98})
+    _fake_cell(tmp_path, "gppn-news-k20-f9-lh75-lq300", {**gppn, "f": 9}, 30, [0.8])
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
+    # Table 10 (7 runs): GPPN 98.9, Hyper-VIN 75.1; Table 6's epochs are at the main widths
+    assert rows["gppn-news-k20-f11-lh75-lq300"][6:] == ["98.9", "1 (--)", "2 (--)", "3 (--)",
+                                                      "4 (--)"]
+    assert rows["hypervin-news-k20-f3-seed1-lh75-lq300"][6] == "75.1"
+    assert rows["gppn-news-k20-f11"][6:8] == ["99.2", "1 (1)"]  # Table 2 and Table 6
+    assert rows["gppn-news-k20-f9-lh75-lq300"][6] == "--"
+    spread = text[text.index("### Seed spread"):]
+    spread_rows = [[c.strip() for c in line.split("|")[1:-1]] for line in spread.splitlines()
+                   if line.startswith("| hypervin")]
+    # test 98 / 70 / 86: mean 84.7, sample std 14.0; validation the same; Table 10 75.1 ± 11.4
+    assert spread_rows == [["hypervin-news-k20-f3-lh75-lq300, hypervin-news-k20-f3-seed1-lh75-"
+                            "lq300, hypervin-news-k20-f3-seed2-lh75-lq300", "0, 1, 2",
+                            "98.0 / 70.0 / 86.0", "84.7 ± 14.0", "84.7 ± 14.0", "75.1 ± 11.4"]]
 
 
 def test_reduced_presets_are_labelled_in_the_report(tmp_path):
