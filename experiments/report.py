@@ -74,6 +74,12 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
     return "\n".join(lines)
 
 
+def at_main_widths(planner: dict) -> bool:
+    """Whether a cell's planner record has the paper's main widths, l_h 150 / l_q 600 (records
+    written before the widths were recorded have them)."""
+    return (planner.get("l_h", 150), planner.get("l_q", 600)) == (150, 600)
+
+
 def table10_row(tables, planner: dict, mechanism: str, learning_rate: float) -> dict | None:
     """The paper's Table 10 row (test %Opt / %Suc mean and std over 7 runs) for a cell at its
     settings: halved widths (l_h 75, l_q 300), K and that model's F, lr 1e-3; None for any
@@ -110,8 +116,7 @@ def paper_cells_section(root: str, tables=None) -> str:
         model, mech, k, f = planner["model"], config["mechanism"], planner["k"], planner["f"]
         best_kf = rp.paper_best_kf(tables, model, mech) if model != "hypervin" else None
         table10 = table10_row(tables, planner, mech, hparams["learning_rate"])
-        # records written before the widths were recorded are at the main widths
-        main_widths = (planner.get("l_h", 150), planner.get("l_q", 600)) == (150, 600)
+        main_widths = at_main_widths(planner)
         if not main_widths:
             best_kf = None  # Table 6's epochs are at the main widths
         curve = [r["val_opt"] for r in history]
@@ -199,7 +204,7 @@ def seed_spread_section(finished: list, tables) -> str:
         table10 = table10_row(tables, planner, mechanism, record["hparams"]["learning_rate"])
         if table10 is not None:
             paper = [table10]
-        elif (planner.get("l_h", 150), planner.get("l_q", 600)) != (150, 600):
+        elif not at_main_widths(planner):
             paper = []  # Table 5 is at the main widths
         else:
             paper = rp.paper_rows(tables, "table:variance", model=planner["model"],
