@@ -81,7 +81,7 @@ PAPER = Sizes(
               "gppn": dict(model="gppn", k=20, f=9),
               "hypervin": dict(model="hypervin", k=20, f=3, l_h=75, l_q=300)},
     sweep_runs=(1, 8, 64), sweep_batches=4,
-    run=dict(train=25000, valid=5000, test=5000),  # the cell's own planner and epochs
+    run=dict(),  # the cell's own dataset sizes, planner and epochs
     budget_s=540.0)
 DRY = Sizes(
     maze=7, batch=4, bench_batches=2, eval_mazes=8, repeats=1,
@@ -320,8 +320,9 @@ def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_
     config = dataclasses.replace(base, planner=planner, epochs=s.get("epochs", cell.epochs),
                                  batch_size=s.get("batch_size", base.batch_size))
     tic = time.perf_counter()
-    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, s["train"],
-                            s["valid"], s["test"], progress=False)
+    train, valid, test = (s["train"], s["valid"], s["test"]) if "train" in s else cell.sizes
+    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, train, valid, test,
+                            progress=False)
     build_s = time.perf_counter() - tic
     run_dir = os.path.join(runs_dir, cell.name)
     results = os.path.join(out_dir, "paper-cells", cell.name)

@@ -4,7 +4,8 @@
     python -m experiments.paper_cells --cells gppn-news-k20-f11 [--runs-dir runs/paper-cells]
     python -m experiments.paper_cells --next          # the first cell not finished yet
 
-Every cell is 15x15 mazes, 25k/5k/5k (dataset seed 0 unless the cell says otherwise),
+Every cell is 15x15 mazes, 25k/5k/5k (dataset seed 0; Table 4's cells name another size,
+with that size's splits: 10k/2k/2k, 100k/10k/10k),
 l_h 150, l_q 600, batch 32, RMSprop at the original's settings (lr 1e-3 unless the cell
 says otherwise, decay 0.99, eps 1e-6, gradient norm 40), at the (K, F) the cell names; the
 epoch budget is the cell's. Each cell is one ``experiments.train`` run directory under
@@ -32,6 +33,8 @@ from jgppn.run import fit, training_hours
 from jgppn.training import HParams, TrainConfig
 
 SIZE, TRAIN, VALID, TEST = 15, 25000, 5000, 5000
+# Table 4's dataset sizes: training mazes -> (validation, test) mazes
+SPLITS = {10000: (2000, 2000), TRAIN: (VALID, TEST), 100000: (10000, 10000)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +53,16 @@ class Cell:
     l_h: int = 150
     l_q: int = 600
     data: str = "jgppn"  # or "authors": made by their generator (experiments.authors_dataset)
+    train: int = TRAIN  # training mazes, one of SPLITS (Table 4)
+
+    def __post_init__(self):
+        if self.train not in SPLITS:
+            raise ValueError(f"train={self.train}: Table 4's sizes are {sorted(SPLITS)}")
+
+    @property
+    def sizes(self) -> tuple[int, int, int]:
+        """(training, validation, test) mazes."""
+        return (self.train, *SPLITS[self.train])
 
     @property
     def name(self) -> str:
@@ -64,6 +77,8 @@ class Cell:
             name += f"-lh{self.l_h}-lq{self.l_q}"
         if self.data != "jgppn":
             name += f"-{self.data}data"
+        if self.train != TRAIN:
+            name += f"-n{self.train // 1000}k"
         return name
 
     def train_config(self) -> TrainConfig:
@@ -112,23 +127,35 @@ CELLS = (
          l_q=300),
     Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 1", l_h=75, l_q=300, seed=1),
     Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 2", l_h=75, l_q=300, seed=2),
+    # Table 4's other dataset sizes at each model's best NEWS (K, F). VIN gets the paper's 30
+    # epochs; GPPN at 10k gets 20, the 200k mazes its 25k cell saw in 8, so that a smaller N
+    # is not also a smaller training budget; at 100k its 8 epochs see 800k
+    Cell("vin", "news", 20, 5, 30, "Table 4 VIN NEWS, 10k mazes", train=10000),
+    Cell("gppn", "news", 20, 11, 20, "Table 4 GPPN NEWS, 10k mazes", train=10000),
+    Cell("vin", "news", 20, 5, 30, "Table 4 VIN NEWS, 100k mazes", train=100000),
+    Cell("gppn", "news", 20, 11, 8, "Table 4 GPPN NEWS, 100k mazes", train=100000),
 )
 CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
 assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
 
 
+def dataset_file(cell: Cell) -> str:
+    """The file name of a cell's dataset, e.g. ``news_15x15_25000_5000_5000_seed0.npz`` (the
+    report reads the training size back from it)."""
+    train, valid, test = cell.sizes
+    name = f"{cell.mechanism}_{SIZE}x{SIZE}_{train}_{valid}_{test}_seed{cell.data_seed}.npz"
+    return "authors_" + name if cell.data == "authors" else name
+
+
 def dataset_for(cell: Cell, data_dir: str, progress: bool):
-    name = f"{cell.mechanism}_{SIZE}x{SIZE}_{TRAIN}_{VALID}_{TEST}_seed{cell.data_seed}.npz"
-    if cell.data == "authors":
-        name = "authors_" + name
-    path = os.path.abspath(os.path.join(data_dir, name))
+    path = os.path.abspath(os.path.join(data_dir, dataset_file(cell)))
     if os.path.exists(path):
         return load_dataset(path, mechanism=cell.mechanism, size=SIZE), path
     if cell.data == "authors":
         raise ValueError(f"{path} not found: make it with python -m experiments."
                          f"authors_dataset --repo THEIR_CHECKOUT --seed {cell.data_seed} "
                          f"--mechanism {cell.mechanism} --out {path}")
-    dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, TRAIN, VALID, TEST,
+    dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, *cell.sizes,
                             progress=progress)
     save_dataset(dataset, path)
     return dataset, path

@@ -80,6 +80,14 @@ def at_main_widths(planner: dict) -> bool:
     return (planner.get("l_h", 150), planner.get("l_q", 600)) == (150, 600)
 
 
+def train_size_of(config: dict) -> int:
+    """A cell's training mazes, read from its dataset's file name (``<mechanism>_<size>x<size>_
+    <train>_<valid>_<test>_seed<s>.npz``, :func:`experiments.paper_cells.dataset_for`); the
+    paper's main 25k where the name has no sizes."""
+    match = re.search(r"_(\d+)_\d+_\d+_seed\d+\.npz$", os.path.basename(config.get("data") or ""))
+    return int(match.group(1)) if match else 25000
+
+
 def table10_row(tables, planner: dict, mechanism: str, learning_rate: float) -> dict | None:
     """The paper's Table 10 row (test %Opt / %Suc mean and std over 7 runs) for a cell at its
     settings: halved widths (l_h 75, l_q 300), K and that model's F, lr 1e-3; None for any
@@ -117,8 +125,10 @@ def paper_cells_section(root: str, tables=None) -> str:
         best_kf = rp.paper_best_kf(tables, model, mech) if model != "hypervin" else None
         table10 = table10_row(tables, planner, mech, hparams["learning_rate"])
         main_widths = at_main_widths(planner)
-        if not main_widths:
-            best_kf = None  # Table 6's epochs are at the main widths
+        train_size = train_size_of(config)
+        at_best = (best_kf == (k, f) and hparams["learning_rate"] == 1e-3 and main_widths)
+        if not main_widths or train_size != 25000:
+            best_kf = None  # Table 6's epochs are at the main widths and 25k mazes
         curve = [r["val_opt"] for r in history]
         reach = []
         for t in (50, 75, 90, 95):
@@ -130,6 +140,9 @@ def paper_cells_section(root: str, tables=None) -> str:
         if table10 is not None or model == "hypervin" or not main_widths:
             # Table 10's cell at its halved widths; no paper cell at other widths
             paper_opt = table10["opt_mean"] if table10 is not None else None
+        elif train_size != 25000:  # Table 4's cell at the best (K, F); none elsewhere
+            paper_opt = (rp.paper_value(tables, "table:2d-varying-train-size", model=model,
+                                        mechanism=mech, N=train_size) if at_best else None)
         elif hparams["learning_rate"] == 1e-3:  # Table 2's cell; another rate: Table 9's
             paper_opt = rp.paper_value(tables, "table:2d-varying-k-f", model=model,
                                        mechanism=mech, K=k, F=f)
@@ -156,20 +169,23 @@ def paper_cells_section(root: str, tables=None) -> str:
          "paper test %Opt", "50%", "75%", "90%", "95%"], rows)
     spread = seed_spread_section(finished, tables) if finished else ""
     return ("## Paper-scale cells\n\n"
-            "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes, l_h 150, "
+            "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes unless the "
+            "name says -n10k or -n100k: Table 4's 10k/2k/2k or 100k/10k/10k; l_h 150, "
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
             "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the "
             "device column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc "
             "of the model selected on validation (finished cells only); paper test %Opt: its "
             "Table 2 cell, after 30 epochs (Table 9's at a learning rate other than 1e-3; "
-            "Table 10's mean over 7 runs for a cell at its halved widths, l_h 75 / l_q 300). "
+            "Table 10's mean over 7 runs for a cell at its halved widths, l_h 75 / l_q 300; "
+            "Table 4's for a cell named -n10k or -n100k, trained on 10k or 100k mazes "
+            "at the paper's best (K, F)). "
             "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
-            "(paper's Table 6 in parentheses, at its best (K, F) and lr 1e-3 only; -- not "
-            "reached in the epochs run). Hours: training epochs' wall time, evaluation "
-            "excluded. Cores: the epochs' CPU seconds over their wall seconds (the host's CPU "
-            "on an accelerator; -- for cells run before it was recorded); a figure well "
-            "under what the machine gives a run alone (experiments/PERFORMANCE.md) means "
-            "other work shared it, and the hours are longer than the cell's own.\n\n"
+            "(paper's Table 6 in parentheses, at its best (K, F), lr 1e-3 and 25k mazes "
+            "only; -- not reached in the epochs run). Hours: training epochs' wall time, "
+            "evaluation excluded. Cores: the epochs' CPU seconds over their wall seconds "
+            "(the host's CPU on an accelerator; -- for cells run before it was recorded); a "
+            "figure well under what the machine gives a run alone (experiments/PERFORMANCE.md)"
+            " means other work shared it, and the hours are longer than the cell's own.\n\n"
             + table + spread)
 
 

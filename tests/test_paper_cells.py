@@ -41,6 +41,16 @@ def test_cells_run_at_the_papers_settings():
     assert {"vin-news-k20-f3-lh75-lq300", "gppn-news-k20-f11-lh75-lq300",
             "hypervin-news-k20-f3-seed1-lh75-lq300",
             "hypervin-news-k20-f3-seed2-lh75-lq300"} <= {c.name for c in pc.CELLS}
+    table4 = tables["table:2d-varying-train-size"]["settings"]["train_val_test"]
+    for cell in pc.CELLS:  # every dataset is one of Table 4's, with its splits
+        assert "/".join(f"{n // 1000}k" for n in cell.sizes) == table4[f"{cell.train // 1000}k"]
+        assert pc.dataset_file(cell).startswith(f"{cell.mechanism}_15x15_{cell.train}_") or (
+            cell.data == "authors")
+    sizes = {c.name: c.sizes for c in pc.CELLS if c.train != pc.TRAIN}
+    assert sizes == {"vin-news-k20-f5-n10k": (10000, 2000, 2000),
+                     "gppn-news-k20-f11-n10k": (10000, 2000, 2000),
+                     "vin-news-k20-f5-n100k": (100000, 10000, 10000),
+                     "gppn-news-k20-f11-n100k": (100000, 10000, 10000)}
     for cell in pc.CELLS:  # GPPN's seed and learning-rate cells match its Table 6 cell
         if cell.model == "gppn" and (cell.seed or cell.lr != 1e-3):
             assert (cell.mechanism, cell.k, cell.f, cell.epochs) == ("news", 20, 11, 8)
@@ -189,6 +199,33 @@ def test_cells_at_table_10s_widths_are_set_beside_table_10(tmp_path):
     assert spread_rows == [["hypervin-news-k20-f3-lh75-lq300, hypervin-news-k20-f3-seed1-lh75-"
                             "lq300, hypervin-news-k20-f3-seed2-lh75-lq300", "0, 1, 2",
                             "98.0 / 70.0 / 86.0", "84.7 ± 14.0", "84.7 ± 14.0", "75.1 ± 11.4"]]
+
+
+def test_cells_at_table_4s_sizes_are_set_beside_table_4(tmp_path):
+    vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
+    gppn = {"model": "gppn", "mechanism": "news", "k": 20, "f": 11}
+    for name, planner in (("vin-news-k20-f5-n10k", vin), ("gppn-news-k20-f11-n10k", gppn),
+                          ("vin-news-k10-f5-n10k", {**vin, "k": 10})):
+        cell = pc.Cell(planner["model"], "news", planner["k"], planner["f"], 30, "",
+                       train=10000)
+        assert cell.name == name
+        _fake_cell(tmp_path, name, planner, 30, [0.6, 0.8, 0.91, 0.96],
+                   {"test_opt": 0.9, "test_suc": 0.91}, data="/d/" + pc.dataset_file(cell))
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
+    # Table 4, N=10k at the best (K, F): VIN 90.3, GPPN 97.8; Table 6's epochs are at 25k;
+    # VIN at K=10 is not Table 4's cell
+    assert rows["vin-news-k20-f5-n10k"][6:] == ["90.3", "1 (--)", "2 (--)", "3 (--)", "4 (--)"]
+    assert rows["gppn-news-k20-f11-n10k"][6] == "97.8"
+    assert rows["vin-news-k10-f5-n10k"][6] == "--"
+    assert report.train_size_of({"data": "/d/news_15x15_100000_10000_10000_seed0.npz"}) == 100000
+    assert report.train_size_of({"data": None}) == 25000
+
+
+def test_a_size_outside_table_4_is_named():
+    with pytest.raises(ValueError, match="train=5000: Table 4's sizes are"):
+        pc.Cell("vin", "news", 20, 5, 30, "", train=5000)
 
 
 def test_reduced_presets_are_labelled_in_the_report(tmp_path):
