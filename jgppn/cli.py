@@ -44,6 +44,8 @@ HELP = {
     "l_q": "VIN q channels",
     "gppn_gate": "GPPN gate: one-channel conv into a per-cell LSTM, or a ConvLSTM",
     "dtype": "compute dtype (parameters stay float32)",
+    "hyper_kernel": "Hyper-VIN hypernetwork's receptive field over the maze (odd; 1: its own "
+                    "cell only)",
     "impl": "how the planner computes (speed only; auto: custom on CPU, conv on GPU/TPU)",
     "unroll": "scan unroll (speed)",
     "remat": "checkpoint the recurrence every n steps in the backward pass (memory; 0 off, "

@@ -19,7 +19,8 @@ from jgppn.run import RunError, config_from_dict, config_to_dict
 from jgppn.training import HParams, TrainConfig
 
 CONFIG = TrainConfig(planner=PlannerConfig(model="vin", mechanism="moore", k=7, f=5, l_h=12,
-                                           l_q=6, gppn_gate="full", remat=-1, impl="conv"),
+                                           l_q=6, gppn_gate="full", remat=-1, impl="conv",
+                                           hyper_kernel=1),
                      epochs=3, batch_size=8, optimizer="adam", mask_walls=True,
                      eval_batch_size=16, micro_batch=4)
 DOOM = DoomTrainConfig(model=DoomModelConfig(PlannerConfig(model="gppn", k=4, f=3, l_h=8),
@@ -162,7 +163,8 @@ FLAGS = {
     "--f": ("f", 9), "--l-h": ("l_h", 150), "--l-q": ("l_q", 600),
     "--gppn-gate": ("gppn_gate", "single"), "--dtype": ("dtype", "float32"),
     "--impl": ("impl", "auto"), "--unroll": ("unroll", 1), "--remat": ("remat", 0),
-    "--epochs": ("epochs", 30), "--batch-size": ("batch_size", 32),
+    "--hyper-kernel": ("hyper_kernel", 3), "--epochs": ("epochs", 30),
+    "--batch-size": ("batch_size", 32),
     "--optimizer": ("optimizer", "rmsprop"), "--lr": ("lr", 1e-3),
     "--max-grad-norm": ("max_grad_norm", 40.0), "--rmsprop-decay": ("rmsprop_decay", 0.99),
     "--rmsprop-eps": ("rmsprop_eps", 1e-6), "--mask-walls": ("mask_walls", False),
@@ -185,6 +187,7 @@ def test_generated_flags_keep_every_name_default_and_meaning():
     assert config == TrainConfig() and hparams == HParams()
     argv = ["--model", "vin", "--mechanism", "moore", "--k", "7", "--f", "5", "--l-h", "12",
             "--l-q", "6", "--gppn-gate", "full", "--impl", "conv", "--remat", "-1",
+            "--hyper-kernel", "1",
             "--epochs", "3", "--batch-size", "8", "--optimizer", "adam", "--mask-walls",
             "--eval-batch-size", "16", "--micro-batch", "4", "--lr", "0.003",
             "--max-grad-norm", "10", "--rmsprop-decay", "0.9", "--rmsprop-eps", "1e-8"]
@@ -203,6 +206,9 @@ def test_help_lists_the_closed_sets_and_bad_values_are_named():
     assert "planning iterations K (default: 20)" in text
     args = training_parser().parse_args(["--optimizer", "adagrad"])
     with pytest.raises(ValueError, match="unknown optimizer 'adagrad'"):
+        cli.configs_from_args(args)
+    args = training_parser().parse_args(["--model", "hypervin", "--hyper-kernel", "2"])
+    with pytest.raises(ValueError, match="hyper_kernel must be odd .*got hyper_kernel=2"):
         cli.configs_from_args(args)
     with pytest.raises(SystemExit):  # not a number: argparse's own error
         training_parser().parse_args(["--k", "many"])

@@ -339,13 +339,15 @@ def test_vin_matches_numpy(mechanism, impl, l_h):
     np.testing.assert_allclose(inter["v"], want_v, rtol=1e-4, atol=1e-4)
 
 
-def test_hypervin_matches_numpy():
+@pytest.mark.parametrize("hyper_kernel", [3, 1])
+def test_hypervin_matches_numpy(hyper_kernel):
     mech = get_mechanism("diffdrive")
     a, o = mech.num_actions, mech.num_orientations
     mazes, goals = inputs("diffdrive", size=6)
     planner = make_planner(PlannerConfig(model="hypervin", mechanism="diffdrive", k=3, f=3,
-                                         l_h=5, l_q=2))
+                                         l_h=5, l_q=2, hyper_kernel=hyper_kernel))
     params = init(planner, mazes, goals)
+    assert params["hyper_hidden"]["kernel"].shape == (hyper_kernel, hyper_kernel, o + 1, 5)
     want = np_hypervin(params, mazes, goals, 3, a, o, 3, 2)
     np.testing.assert_allclose(run(planner, params, mazes, goals), want,
                                rtol=1e-4, atol=1e-4)

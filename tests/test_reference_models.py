@@ -40,7 +40,9 @@ FORMS = ("custom", "conv", "autodiff")
 PLANNERS = {"gppn-single": dict(model="gppn", gppn_gate="single", k=4, f=3, l_h=5),
             "gppn-full": dict(model="gppn", gppn_gate="full", k=4, f=3, l_h=4),
             "vin": dict(model="vin", k=4, f=3, l_h=5, l_q=3),
-            "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2)}
+            "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2),
+            # the hypernetwork seeing only each cell's own input (PlannerConfig.hyper_kernel)
+            "hypervin-h1": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2, hyper_kernel=1)}
 RTOL = 1e-5  # relative to the largest magnitude of each compared array
 
 
@@ -81,7 +83,7 @@ CASES = (("news", 8), ("moore", 7), ("diffdrive", 8))
 
 @pytest.mark.parametrize("mechanism,size", CASES)
 @pytest.mark.parametrize("name,impl", [(name, impl) for name in PLANNERS
-                                       for impl in (FORMS if name != "hypervin"
+                                       for impl in (FORMS if not name.startswith("hypervin")
                                                     else ("custom", "autodiff"))])
 def test_forms_match_reference(name, impl, mechanism, size):
     """Logits and all parameter gradients of each optimised form ("custom", "conv",

@@ -14,6 +14,7 @@ from jgppn import sweep as sweep_lib
 from jgppn import sweep_spec
 from jgppn.fileio import write_json
 from jgppn.models import PlannerConfig
+from jgppn.run import config_from_dict
 from jgppn.sweep_spec import DataSpec, SweepSpec, SweepSpecError
 from jgppn.training import HParams, TrainConfig
 
@@ -61,8 +62,9 @@ def test_legacy_files_give_the_groups_runs_and_configs_they_gave(name, tmp_path)
     groups = spec.groups()
     assert [{"name": g.name, **g.as_dict()} for g in groups] == expected["groups"]
     assert spec.runs() == expected["runs"]
-    assert [dataclasses.asdict(spec.train_config(g)) for g in groups] == (
-        expected["train_configs"])
+    # fields added to the configs since then read as their defaults (config_from_dict)
+    assert [dataclasses.asdict(spec.train_config(g)) for g in groups] == [
+        dataclasses.asdict(config_from_dict(c)) for c in expected["train_configs"]]
     assert rp.spec_key(spec) == expected["spec_key"]
     assert spec.flat_dict() == raw
     assert spec == SweepSpec.from_dict(NESTED[name]) == SweepSpec.from_dict(spec.to_dict())
@@ -153,7 +155,7 @@ def test_every_config_field_is_a_setting():
     """Each TrainConfig / PlannerConfig field that is not an axis reads and writes in base."""
     changed = {"remat": 1, "impl": "conv", "unroll": 2, "dtype": "bfloat16",
                "gppn_gate": "full", "epochs": 3, "batch_size": 8, "optimizer": "sgd",
-               "mask_walls": True, "eval_batch_size": 16, "micro_batch": 2}
+               "mask_walls": True, "eval_batch_size": 16, "micro_batch": 2, "hyper_kernel": 1}
     planner_fields = {f.name for f in dataclasses.fields(PlannerConfig)}
     fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"planner"}
     fields |= planner_fields - set(sweep_spec.PLANNER_AXES)

@@ -38,7 +38,7 @@ def make_planner(config: PlannerConfig) -> nn.Module:
         if config.model == "vin":
             return ReferenceVIN(l_q=config.l_q, **plain)
         if config.model == "hypervin":
-            return ReferenceHyperVIN(l_q=config.l_q, **plain)
+            return ReferenceHyperVIN(l_q=config.l_q, hyper_kernel=config.hyper_kernel, **plain)
         return ReferenceGPPN(gate=config.gppn_gate, **plain)
     common = dict(num_actions=config.num_actions, num_orientations=config.num_orientations,
                   k=config.k, f=config.f, l_h=config.l_h, dtype=compute_dtype(config.dtype),
@@ -46,7 +46,8 @@ def make_planner(config: PlannerConfig) -> nn.Module:
     if config.model == "vin":
         return VIN(l_q=config.l_q, impl=config.impl, **common)
     if config.model == "hypervin":
-        return HyperVIN(l_q=config.l_q, impl=config.impl, **common)
+        return HyperVIN(l_q=config.l_q, hyper_kernel=config.hyper_kernel, impl=config.impl,
+                        **common)
     return GPPN(gate=config.gppn_gate, impl=config.impl, **common)
 
 

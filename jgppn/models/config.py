@@ -29,6 +29,10 @@ class PlannerConfig:
       hypernetwork width). ``l_q``: q-channels per orientation (VIN, Hyper-VIN). Hyper-VIN keeps
       a predicted ``F·F·2O × l_q·O`` kernel per cell, so use a small ``l_q`` for it (the paper's
       Hyper-VIN table halved the hidden sizes: l_h=75, l_q=300, F=3).
+    - ``hyper_kernel``: odd receptive field of the Hyper-VIN hypernetwork's first convolution
+      over the maze and goal map (default 3: each cell's predicted kernel sees its 3×3
+      neighbourhood; 1: only its own cell). The paper's appendix does not say which it used;
+      other models ignore it.
     - ``gppn_gate``: "single" (the paper's experiments: a one-channel F×F conv of h feeds a
       per-cell LSTMCell) or "full" (a ConvLSTM: all 4 gates from an F×F conv of h).
     - ``dtype``: compute dtype; parameters stay float32 and logits are returned as float32.
@@ -70,6 +74,7 @@ class PlannerConfig:
     unroll: int = 1
     remat: int = 0
     impl: str = "auto"
+    hyper_kernel: int = 3
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -78,13 +83,16 @@ class PlannerConfig:
             get_mechanism(self.mechanism)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"unknown mechanism {self.mechanism!r}") from err
-        for name in ("k", "f", "l_h", "l_q", "unroll"):
+        for name in ("k", "f", "l_h", "l_q", "unroll", "hyper_kernel"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         check_remat(self.remat)
         if self.f % 2 == 0:
             raise ValueError(f"f must be odd (zero 'same' padding), got f={self.f}")
+        if self.hyper_kernel % 2 == 0:
+            raise ValueError(f"hyper_kernel must be odd (zero 'same' padding), got "
+                             f"hyper_kernel={self.hyper_kernel}")
         if self.gppn_gate not in GATES:
             raise ValueError(f"unknown gppn_gate {self.gppn_gate!r}; expected one of {GATES}")
         if self.dtype not in DTYPES:

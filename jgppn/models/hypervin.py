@@ -5,7 +5,10 @@ Same stem (h, r), max over q-channels, K and channel orders as :mod:`jgppn.model
 hypernetwork on X = concat(maze, goal map) predicts, at every cell (i, j), one kernel
 ``W[i,j]`` of shape ``[F·F·2O, l_q·O]``:
 
-    hyper = ReLU(Conv3×3(O+1 → l_h, bias)(X));  W = Conv1×1(l_h → F·F·2O·l_q·O, bias)(hyper)
+    hyper = ReLU(ConvH×H(O+1 → l_h, bias)(X));  W = Conv1×1(l_h → F·F·2O·l_q·O, bias)(hyper)
+
+with H = ``hyper_kernel`` (3 by default; 1 gives each cell's kernel only its own maze cell and
+goal entry).
 
 Rows ``(u·F+v)·O + c`` (the :func:`extract_patches` order) of the first ``F·F·O`` rows are W_R
 (applied to r), the remaining ``F·F·O`` rows W_V (applied to v); columns are q-channels in the
@@ -136,6 +139,7 @@ class HyperVIN(OptimisedPlannerBase):
     f: int = 3
     l_q: int = 32
     impl: str = "auto"
+    hyper_kernel: int = 3
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -147,7 +151,8 @@ class HyperVIN(OptimisedPlannerBase):
         k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
         r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
 
-        hyper = nn.relu(Conv(self.l_h, 3, o + 1, dtype=dt, name="hyper_hidden")(x))
+        hyper = nn.relu(Conv(self.l_h, self.hyper_kernel, o + 1, dtype=dt,
+                             name="hyper_hidden")(x))
         w = Conv(2 * taps * cq, 1, self.l_h, dtype=dt, name="hyper_out")(hyper)
         w = w.reshape(-1, 2 * taps, cq).astype(dt)
         w_r, w_v = w[:, :taps, :], w[:, taps:, :]

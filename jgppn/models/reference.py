@@ -234,7 +234,8 @@ class ReferenceHyperVIN(PlannerBase):
     :class:`jgppn.models.hypervin.HyperVIN`.
 
     Stem R̄ as in :class:`ReferenceVIN`. A hypernetwork predicts a kernel per cell (i', j'):
-    W = Conv1×1(ReLU(Conv3×3(X) + b)) + b (layers ``hyper_hidden``, ``hyper_out``), read as
+    W = Conv1×1(ReLU(ConvH×H(X) + b)) + b (layers ``hyper_hidden``, ``hyper_out``; H =
+    ``hyper_kernel``, 3 by default), read as
     [B,S,S, 2, F,F,O, l_q·O]: W_R (index 0) and W_V (index 1). Then
 
         V̄^(1) = max_ā (W_R ⊛ R̄),   V̄^(k) = max_ā (W_R ⊛ R̄ + W_V ⊛ V̄^(k−1))   (k = 2..K)
@@ -245,6 +246,7 @@ class ReferenceHyperVIN(PlannerBase):
 
     f: int = 3
     l_q: int = 32
+    hyper_kernel: int = 3
 
     @nn.compact
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
@@ -252,7 +254,8 @@ class ReferenceHyperVIN(PlannerBase):
         cq = self.l_q * o
         x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
 
-        hidden = conv(x_in, *Conv(self.l_h, 3, o + 1, name="hyper_hidden").weights(), dtype=dt)
+        hidden = conv(x_in, *Conv(self.l_h, self.hyper_kernel, o + 1,
+                                  name="hyper_hidden").weights(), dtype=dt)
         k_w, b_w = Conv(2 * f * f * o * cq, 1, self.l_h, name="hyper_out").weights()
         w = conv(jax.nn.relu(hidden), k_w, b_w, dtype=dt)
         w = w.reshape(*w.shape[:3], 2, f, f, o, cq)
