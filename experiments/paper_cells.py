@@ -134,6 +134,9 @@ CELLS = (
     Cell("gppn", "news", 20, 11, 20, "Table 4 GPPN NEWS, 10k mazes", train=10000),
     Cell("vin", "news", 20, 5, 30, "Table 4 VIN NEWS, 100k mazes", train=100000),
     Cell("gppn", "news", 20, 11, 8, "Table 4 GPPN NEWS, 100k mazes", train=100000),
+    # Table 1's VIN drop at large F (92.7 at F=7, 86.8 at F=9), at F=9's best K, beside the
+    # K=10 F=5 cell
+    Cell("vin", "news", 10, 9, 30, "Table 1 VIN NEWS at F=9 (its best K)"),
 )
 CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
 assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
