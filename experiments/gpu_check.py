@@ -309,19 +309,25 @@ def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
         slowest = max([slowest, *walls])
 
 
-def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_dir: str,
-                cell: Cell) -> list[float]:
-    """One cell through :func:`jgppn.run.fit`, resumed from ``runs_dir`` when it holds the
-    cell; adds its rows and returns the wall seconds of the epochs it ran."""
+def cell_settings(sizes: Sizes, cell: Cell) -> tuple[TrainConfig, tuple[int, int, int]]:
+    """The training configuration and (training, validation, test) mazes a cell runs with:
+    the cell's own, less what ``sizes.run`` overrides (the dry run's small sizes)."""
     s = sizes.run
     base = cell.train_config()
     planner = dataclasses.replace(
         base.planner, **{key: s[key] for key in ("k", "f", "l_h", "l_q") if key in s})
     config = dataclasses.replace(base, planner=planner, epochs=s.get("epochs", cell.epochs),
                                  batch_size=s.get("batch_size", base.batch_size))
+    return config, ((s["train"], s["valid"], s["test"]) if "train" in s else cell.sizes)
+
+
+def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_dir: str,
+                cell: Cell) -> list[float]:
+    """One cell through :func:`jgppn.run.fit`, resumed from ``runs_dir`` when it holds the
+    cell; adds its rows and returns the wall seconds of the epochs it ran."""
+    config, counts = cell_settings(sizes, cell)
     tic = time.perf_counter()
-    train, valid, test = (s["train"], s["valid"], s["test"]) if "train" in s else cell.sizes
-    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, train, valid, test,
+    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, *counts,
                             progress=False)
     build_s = time.perf_counter() - tic
     run_dir = os.path.join(runs_dir, cell.name)

@@ -144,3 +144,17 @@ def test_bad_arguments_name_the_value(argv, message, capsys):
         gpu_check.main(argv)
     assert err.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_each_cell_runs_at_its_own_sizes_on_the_device():
+    """The device run trains a cell at the cell's own dataset sizes, planner and epochs;
+    the dry run at its small overrides."""
+    for name, counts in (("gppn-news-k20-f11", (25000, 5000, 5000)),
+                         ("vin-news-k20-f5-n10k", (10000, 2000, 2000)),
+                         ("gppn-news-k20-f11-n100k", (100000, 10000, 10000))):
+        cell = paper_cells.CELLS_BY_NAME[name]
+        assert gpu_check.cell_settings(gpu_check.PAPER, cell) == (cell.train_config(), counts)
+    config, counts = gpu_check.cell_settings(gpu_check.DRY,
+                                             paper_cells.CELLS_BY_NAME["vin-news-k20-f5-n10k"])
+    assert counts == (16, 8, 8)
+    assert (config.planner.k, config.planner.l_h, config.epochs) == (3, 4, 2)
