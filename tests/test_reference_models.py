@@ -81,10 +81,19 @@ def assert_close(got, want, what: str):
 CASES = (("news", 8), ("moore", 7), ("diffdrive", 8))
 
 
-@pytest.mark.parametrize("mechanism,size", CASES)
-@pytest.mark.parametrize("name,impl", [(name, impl) for name in PLANNERS
-                                       for impl in (FORMS if not name.startswith("hypervin")
-                                                    else ("custom", "autodiff"))])
+def _form_cases():
+    """(name, impl, mechanism, size): every planner's forms in every case; the 1x1
+    hypernetwork, which changes only the stem the forms share, in its custom form on
+    diffdrive (O=4) only."""
+    for mechanism, size in CASES:
+        for name in PLANNERS:
+            forms = FORMS if not name.startswith("hypervin") else ("custom", "autodiff")
+            for impl in forms:
+                if name != "hypervin-h1" or (impl, mechanism) == ("custom", "diffdrive"):
+                    yield name, impl, mechanism, size
+
+
+@pytest.mark.parametrize("name,impl,mechanism,size", list(_form_cases()))
 def test_forms_match_reference(name, impl, mechanism, size):
     """Logits and all parameter gradients of each optimised form ("custom", "conv",
     "autodiff"; Hyper-VIN's "conv" is its "autodiff") equal the reference's."""
