@@ -63,6 +63,23 @@ def assert_same_history(got: list[dict], want: list[dict], names) -> None:
             assert a[name] == pytest.approx(b[name], rel=1e-5, abs=1e-6), (a["epoch"], name)
 
 
+# PlannerConfig fields added after these directories were written: their records read them
+# as the defaults, the behaviour the directories were trained with.
+LATER_PLANNER_FIELDS = {"hyper_kernel": 3}
+
+
+def with_later_fields(config_record: dict, *path: str) -> dict:
+    """``config_record`` with format 1 and the later planner fields at ``path`` (the planner
+    record's keys from the top: ``planner``, or ``model``, ``planner`` in 3D)."""
+    out = {"format": 1, **config_record}
+    node = out
+    for key in path[:-1]:
+        node[key] = dict(node[key])
+        node = node[key]
+    node[path[-1]] = {**node[path[-1]], **LATER_PLANNER_FIELDS}
+    return out
+
+
 # ---------------------------------------------------------------------------------- 2D
 
 
@@ -76,8 +93,8 @@ def test_2d_records_read_as_format_1():
     assert config == TrainConfig(planner=PlannerConfig(model="vin", k=3, f=3, l_h=4, l_q=4),
                                  epochs=2, batch_size=8, eval_batch_size=16)
     assert HParams(**record["hparams"]) == HParams(learning_rate=3e-3)
-    assert config_to_dict(config_from_dict(record["config"])) == {"format": 1,
-                                                                  **record["config"]}
+    assert config_to_dict(config_from_dict(record["config"])) == with_later_fields(
+        record["config"], "planner")
 
 
 def test_2d_finished_run_restores_its_best_parameters():
@@ -189,7 +206,8 @@ def test_3d_records_read_as_format_1():
     assert config == DoomTrainConfig(
         model=DoomModelConfig(PlannerConfig(model="vin", k=3, f=3, l_h=4, l_q=4), encoder),
         epochs=2, batch_size=8, eval_batch_size=16)
-    assert normalised_config_dict(record["config"]) == {"format": 1, **record["config"]}
+    assert normalised_config_dict(record["config"]) == with_later_fields(
+        record["config"], "model", "planner")
 
 
 def test_3d_killed_run_resumes_to_the_finished_run(legacy):
