@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import shutil
 import sys
 
@@ -148,6 +149,13 @@ def dataset_file(cell: Cell) -> str:
     train, valid, test = cell.sizes
     name = f"{cell.mechanism}_{SIZE}x{SIZE}_{train}_{valid}_{test}_seed{cell.data_seed}.npz"
     return "authors_" + name if cell.data == "authors" else name
+
+
+def train_size_of(path: str | None) -> int:
+    """The training mazes in a dataset file's name (:func:`dataset_file`'s form); the main
+    25k where the name does not say (records written without a dataset path)."""
+    match = re.search(r"_(\d+)_\d+_\d+_seed\d+\.npz$", os.path.basename(path or ""))
+    return int(match.group(1)) if match else TRAIN
 
 
 def dataset_for(cell: Cell, data_dir: str, progress: bool):

@@ -19,6 +19,7 @@ import sys
 
 import numpy as np
 
+from experiments.paper_cells import train_size_of
 from experiments.run_all import NAMES as ORDER  # most important first
 from jgppn import reproduce as rp
 from jgppn.fileio import atomic_open
@@ -80,14 +81,6 @@ def at_main_widths(planner: dict) -> bool:
     return (planner.get("l_h", 150), planner.get("l_q", 600)) == (150, 600)
 
 
-def train_size_of(config: dict) -> int:
-    """A cell's training mazes, read from its dataset's file name (``<mechanism>_<size>x<size>_
-    <train>_<valid>_<test>_seed<s>.npz``, :func:`experiments.paper_cells.dataset_for`); the
-    paper's main 25k where the name has no sizes."""
-    match = re.search(r"_(\d+)_\d+_\d+_seed\d+\.npz$", os.path.basename(config.get("data") or ""))
-    return int(match.group(1)) if match else 25000
-
-
 def table10_row(tables, planner: dict, mechanism: str, learning_rate: float) -> dict | None:
     """The paper's Table 10 row (test %Opt / %Suc mean and std over 7 runs) for a cell at its
     settings: halved widths (l_h 75, l_q 300), K and that model's F, lr 1e-3; None for any
@@ -125,7 +118,7 @@ def paper_cells_section(root: str, tables=None) -> str:
         best_kf = rp.paper_best_kf(tables, model, mech) if model != "hypervin" else None
         table10 = table10_row(tables, planner, mech, hparams["learning_rate"])
         main_widths = at_main_widths(planner)
-        train_size = train_size_of(config)
+        train_size = train_size_of(config.get("data"))
         at_best = (best_kf == (k, f) and hparams["learning_rate"] == 1e-3 and main_widths)
         if not main_widths or train_size != 25000:
             best_kf = None  # Table 6's epochs are at the main widths and 25k mazes

@@ -219,8 +219,9 @@ def test_cells_at_table_4s_sizes_are_set_beside_table_4(tmp_path):
     assert rows["vin-news-k20-f5-n10k"][6:] == ["90.3", "1 (--)", "2 (--)", "3 (--)", "4 (--)"]
     assert rows["gppn-news-k20-f11-n10k"][6] == "97.8"
     assert rows["vin-news-k10-f5-n10k"][6] == "--"
-    assert report.train_size_of({"data": "/d/news_15x15_100000_10000_10000_seed0.npz"}) == 100000
-    assert report.train_size_of({"data": None}) == 25000
+    assert pc.train_size_of("/d/news_15x15_100000_10000_10000_seed0.npz") == 100000
+    assert pc.train_size_of("/d/authors_moore_15x15_10000_2000_2000_seed3.npz") == 10000
+    assert pc.train_size_of(None) == 25000
 
 
 def test_a_size_outside_table_4_is_named():
