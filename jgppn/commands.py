@@ -67,6 +67,11 @@ def configure_evaluate(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", nargs="?", help="a run directory written by train")
     parser.add_argument("--data", help="dataset file (default: the run's own)")
     parser.add_argument("--splits", default="train,valid,test")
+    parser.add_argument("--by-distance", nargs="?", const="default", metavar="EDGES",
+                        help="also %%Opt per band of distance to the goal, and for VIN / "
+                             "Hyper-VIN the rank correlation of the value map with -distance "
+                             "(jgppn.diagnostics); EDGES: increasing band starts, e.g. "
+                             "1,5,10,15,20,30 (the default)")
     torch_args = parser.add_argument_group(
         "a model trained with the authors' PyTorch code (instead of RUN_DIR)")
     torch_args.add_argument("--torch-checkpoint", metavar="FILE",
@@ -100,17 +105,36 @@ def _torch_planner(args: argparse.Namespace):
                          **sizes)
 
 
+def _band_edges(text: str | None) -> tuple[int, ...] | None:
+    """The ``--by-distance`` edges (None without the flag; ValueError naming a bad list)."""
+    from jgppn.diagnostics import DEFAULT_EDGES, check_edges
+
+    if text is None:
+        return None
+    if text == "default":
+        return DEFAULT_EDGES
+    try:
+        edges = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise ValueError(f"--by-distance {text}: not a comma-separated list of integers") from None
+    try:
+        return check_edges(edges)
+    except ValueError as err:
+        raise ValueError(f"--by-distance {text}: {err}") from None
+
+
 def _evaluate(args: argparse.Namespace, splits: tuple[str, ...]) -> dict:
     """The results of whichever source the flags name (ValueError for a bad mix)."""
     from jgppn import evaluate
 
+    edges = _band_edges(args.by_distance)
     if args.pretrained is not None:
         if args.run_dir is not None or args.torch_checkpoint is not None:
             raise ValueError("--pretrained goes alone: no run directory or --torch-checkpoint")
         if args.mazes < 1:
             raise ValueError(f"--mazes must be >= 1, got {args.mazes}")
         return evaluate.evaluate_pretrained(args.pretrained, args.data, splits, args.mechanism,
-                                            args.size, args.mazes)
+                                            args.size, args.mazes, edges=edges)
     if args.size is not None:
         raise ValueError("--size goes with --pretrained")
     if args.torch_checkpoint is None:
@@ -119,15 +143,17 @@ def _evaluate(args: argparse.Namespace, splits: tuple[str, ...]) -> dict:
             raise ValueError(f"--{given[0].replace('_', '-')} goes with --torch-checkpoint")
         if args.run_dir is None:
             raise ValueError("pass a run directory or --torch-checkpoint FILE")
-        return evaluate.evaluate_run(args.run_dir, args.data, splits)
+        return evaluate.evaluate_run(args.run_dir, args.data, splits, edges)
     if args.run_dir is not None:
         raise ValueError("pass a run directory or --torch-checkpoint, not both")
     return evaluate.evaluate_torch_checkpoint(args.torch_checkpoint, _torch_planner(args),
-                                              args.data, splits, args.torch_key or "best_model")
+                                              args.data, splits, args.torch_key or "best_model",
+                                              edges)
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Print a line per split (:func:`jgppn.evaluate.split_line`), then the results as JSON."""
+    from jgppn.diagnostics import diagnosis_lines
     from jgppn.evaluate import split_line
 
     splits = tuple(args.splits.split(","))
@@ -139,6 +165,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for name in dict.fromkeys(splits + ("test",)):
         if name in results:
             print(split_line(name, results[name]))
+            if "by_distance" in results[name]:
+                for line in diagnosis_lines(results[name]["by_distance"]):
+                    print("       " + line)
     print(json.dumps(results))
     return 0
 

@@ -2,7 +2,9 @@
 
 Three sources of parameters, each with one function returning the same kind of dict
 (``{split: {"loss", "opt", "suc", "spl", "mazes"}}`` plus a description of what was
-evaluated; fractions, SPL as :mod:`jgppn.metrics` defines it):
+evaluated; fractions, SPL as :mod:`jgppn.metrics` defines it; with distance band ``edges``
+each split also holds ``"by_distance"``, :func:`jgppn.diagnostics.diagnose`'s %Opt per band of
+distance to the goal and, for VIN and Hyper-VIN, how their value map ranks the states):
 
 - :func:`evaluate_run`: a run directory written by :func:`jgppn.run.fit` (its model selected
   by validation %Opt);
@@ -18,17 +20,23 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from jgppn.data import Dataset, load_dataset
+from jgppn.diagnostics import diagnose
 from jgppn.models import PlannerConfig
 from jgppn.training import TrainConfig, jit_evaluate, split_arrays
 
 SPLITS = ("train", "valid", "test")
 
 
-def split_result(config: TrainConfig, params, split) -> dict:
-    """``{"loss", "opt", "suc", "spl", "mazes"}`` of ``params`` on one split's arrays."""
+def split_result(config: TrainConfig, params, split, edges: Sequence[int] | None = None) -> dict:
+    """``{"loss", "opt", "suc", "spl", "mazes"}`` of ``params`` on one split's arrays; with
+    distance band ``edges``, also ``"by_distance"``: :func:`jgppn.diagnostics.diagnose`."""
     loss, opt, suc, spl = (float(v) for v in jit_evaluate(config, params, split))
-    return {"loss": loss, "opt": opt, "suc": suc, "spl": spl,
-            "mazes": int(split.mazes.shape[0])}
+    result = {"loss": loss, "opt": opt, "suc": suc, "spl": spl,
+              "mazes": int(split.mazes.shape[0])}
+    if edges is not None:
+        result["by_distance"] = diagnose(config.planner, params, split.mazes, split.goal_maps,
+                                         split.distances, edges)
+    return result
 
 
 def split_line(name: str, r: dict) -> str:
@@ -38,17 +46,19 @@ def split_line(name: str, r: dict) -> str:
 
 
 def splits_results(config: TrainConfig, params, dataset: Dataset,
-                   splits: Sequence[str]) -> dict:
+                   splits: Sequence[str], edges: Sequence[int] | None = None) -> dict:
     """{split: :func:`split_result`} of ``params`` on the non-empty ``splits`` of ``dataset``."""
     return {name: split_result(config, params, split_arrays(dataset.mechanism,
-                                                            dataset.split(name)))
+                                                            dataset.split(name)), edges)
             for name in splits if len(dataset.split(name))}
 
 
-def evaluate_run(run_dir: str, data: str | None = None, splits: Sequence[str] = SPLITS) -> dict:
+def evaluate_run(run_dir: str, data: str | None = None, splits: Sequence[str] = SPLITS,
+                 edges: Sequence[int] | None = None) -> dict:
     """{split: {"loss", "opt", "suc", "spl", "mazes"}} of the run's best-by-validation
     model (fractions; SPL as :mod:`jgppn.metrics` defines it), on ``data`` (default: the
-    dataset the run was trained on)."""
+    dataset the run was trained on); ``edges``: add each split's "by_distance"
+    (:func:`split_result`)."""
     from jgppn.run import load_run, restore_best_params  # orbax: only for run directories
 
     record, config = load_run(run_dir)
@@ -64,12 +74,13 @@ def evaluate_run(run_dir: str, data: str | None = None, splits: Sequence[str] = 
             continue
         if params is None:
             params, results["best_epoch"] = restore_best_params(run_dir, config, record, split)
-        results[name] = split_result(config, params, split)
+        results[name] = split_result(config, params, split, edges)
     return results
 
 
 def evaluate_torch_checkpoint(checkpoint: str, planner: PlannerConfig, data: str,
-                              splits: Sequence[str] = SPLITS, key: str = "best_model") -> dict:
+                              splits: Sequence[str] = SPLITS, key: str = "best_model",
+                              edges: Sequence[int] | None = None) -> dict:
     """:func:`evaluate_run`'s results for a model trained with the authors' PyTorch code.
 
     ``checkpoint``: their ``.pth`` (entry ``key``) or the state_dict's arrays as ``.npz``;
@@ -82,12 +93,13 @@ def evaluate_torch_checkpoint(checkpoint: str, planner: PlannerConfig, data: str
     params = load_params(checkpoint, planner, key)
     results = {"data": data, "size": dataset.size, "checkpoint": checkpoint,
                "torch_key": key if not checkpoint.endswith(".npz") else None}
-    return {**results, **splits_results(config, params, dataset, splits)}
+    return {**results, **splits_results(config, params, dataset, splits, edges)}
 
 
 def evaluate_pretrained(name: str, data: str | None = None, splits: Sequence[str] = SPLITS,
                         mechanism: str | None = None, size: int | None = None,
-                        mazes: int = 1000, seed: int = 1) -> dict:
+                        mazes: int = 1000, seed: int = 1,
+                        edges: Sequence[int] | None = None) -> dict:
     """:func:`evaluate_run`'s results for a shipped pretrained planner
     (:func:`jgppn.pretrained`): on ``data``'s splits, or on ``mazes`` freshly generated test
     mazes of ``size`` (default: the size it was trained on) with dataset seed ``seed``."""
@@ -110,4 +122,4 @@ def evaluate_pretrained(name: str, data: str | None = None, splits: Sequence[str
         splits = ("test",)
     results.update({"size": dataset.size, "pretrained": name, "label": info["label"],
                     "trained_size": info["trained"]["size"]})
-    return {**results, **splits_results(train_config, params, dataset, splits)}
+    return {**results, **splits_results(train_config, params, dataset, splits, edges)}
