@@ -177,8 +177,8 @@ def diagnose(config: PlannerConfig, params, mazes, goal_maps, distances,
         if with_values and n:
             mean_value = float(values[band == b].mean())
         bands.append({"distances": name, "states": n,
-                      "opt": counts["path_optimal"][b] / n if n else None,
-                      "action_opt": counts["action_optimal"][b] / n if n else None,
+                      "opt": float(counts["path_optimal"][b] / n) if n else None,
+                      "action_opt": float(counts["action_optimal"][b] / n) if n else None,
                       "mean_value": mean_value})
     correlation = None
     if with_values:
@@ -187,9 +187,6 @@ def diagnose(config: PlannerConfig, params, mazes, goal_maps, distances,
         if rho.size:
             correlation = {"median": float(np.median(rho)), "min": float(rho.min()),
                            "max": float(rho.max()), "negative": float((rho < 0).mean())}
-    for row in bands:
-        for key in ("opt", "action_opt"):
-            row[key] = None if row[key] is None else float(row[key])
     return {"mazes": int(mazes.shape[0]), "bands": bands,
             "value_rank_correlation": correlation}
 
