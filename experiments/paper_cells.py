@@ -13,8 +13,8 @@ epoch budget is the cell's. Each cell is one ``experiments.train`` run directory
 every epoch its ``config.json`` and ``history.jsonl`` are copied to
 ``results_cpu/paper-cells/<cell>/`` and, once it finishes, its ``summary.json``, so a
 session can commit each finished cell and a later one continues the list; ``device.json``
-beside them names what ran it (cells without one ran on this project's 2-core CPUs; a cell
-from ``experiments.gpu_check`` is copied here with its own).
+beside them names what ran it, host CPU included (cells without one ran on this project's
+2-core CPUs; a cell from ``experiments.gpu_check`` is copied here with its own).
 """
 
 from __future__ import annotations
@@ -172,12 +172,31 @@ def dataset_for(cell: Cell, data_dir: str, progress: bool):
     return dataset, path
 
 
+def host_cpu(cpuinfo: str) -> str:
+    """The host CPU as ``/proc/cpuinfo`` text names it, with its widest vector instruction set
+    (``"AMD EPYC, avx512"``): XLA compiles for the host, so the same seed on another CPU or vector
+    width rounds differently and, over a training run, takes another trajectory."""
+    fields = dict(line.split(":", 1) for line in cpuinfo.splitlines() if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in fields.items()}
+    flags = set(fields.get("flags", "").split())
+    isa = next((name for name, flag in (("avx512", "avx512f"), ("avx2", "avx2"),
+                                        ("avx", "avx"), ("sse2", "sse2")) if flag in flags),
+               "unknown")
+    return f"{fields.get('model name', 'unknown')}, {isa}"
+
+
 def device_record() -> dict:
-    """What ran the cell: JAX's backend, the first device's kind and the JAX version."""
+    """What ran the cell: JAX's backend, the first device's kind, the JAX version and the host
+    CPU (:func:`host_cpu`; "unknown" where ``/proc/cpuinfo`` cannot be read)."""
     import jax
 
+    try:
+        with open("/proc/cpuinfo") as handle:
+            cpu = host_cpu(handle.read())
+    except OSError:
+        cpu = "unknown"
     return {"backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
-            "devices": jax.device_count(), "jax": jax.__version__}
+            "devices": jax.device_count(), "jax": jax.__version__, "host_cpu": cpu}
 
 
 def publish(run_dir: str, results_dir: str) -> None:

@@ -143,8 +143,10 @@ def paper_cells_section(root: str, tables=None) -> str:
             paper_opt = rp.paper_value(tables, "table:lr", model=model, mechanism=mech, K=k,
                                        F=f, lr=hparams["learning_rate"])
         device_path = os.path.join(root, name, "device.json")
-        device = (read_json(device_path)["device_kind"] if os.path.exists(device_path)
-                  else "cpu")
+        record = read_json(device_path) if os.path.exists(device_path) else {}
+        device = record.get("device_kind", "cpu")
+        if device == "cpu" and "host_cpu" in record:  # which CPU: its speed and its rounding
+            device = f"cpu ({record['host_cpu']})"
         hours = training_hours(history)
         status = ("done" if summary else "running") + f" {len(history)}/" \
             f"{config['config']['epochs']}"

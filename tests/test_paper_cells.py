@@ -90,7 +90,8 @@ def test_publish_and_the_report_section(tmp_path):
                                                       "history.jsonl", "summary.json"]
     assert json.loads((done / "device.json").read_text()) == {
         "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
-        "devices": jax.device_count(), "jax": jax.__version__}
+        "devices": jax.device_count(), "jax": jax.__version__,
+        "host_cpu": pc.device_record()["host_cpu"]}
     # a cell run on an accelerator (experiments.gpu_check) says so in the device column
     (done / "device.json").write_text(json.dumps({"device_kind": "NVIDIA H100 80GB HBM3"}))
     vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
@@ -323,3 +324,24 @@ def test_authors_generator_errors_name_what_is_missing(tmp_path, capsys):
     assert authors_dataset.main(["--repo", str(repo), "--out", str(tmp_path / "x.npz")]) == 2
     assert "needs the module 'torch_not_installed_here'" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_host_cpu_names_the_model_and_the_widest_vector_set():
+    # two processors of /proc/cpuinfo, cut down to the lines that matter
+    text = ("processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx avx2 avx512f "
+            "avx512bw\n\nprocessor\t: 1\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx "
+            "avx2 avx512f avx512bw\n")
+    assert pc.host_cpu(text) == "AMD EPYC, avx512"
+    assert pc.host_cpu("model name : Intel(R) Xeon(R) CPU @ 2.20GHz\nflags : sse2 avx avx2\n") \
+        == "Intel(R) Xeon(R) CPU @ 2.20GHz, avx2"
+    assert pc.host_cpu("") == "unknown, unknown"
+
+
+def test_the_report_names_the_host_cpu_of_a_cpu_cell(tmp_path):
+    vin = {"model": "vin", "mechanism": "news", "k": 20, "f": 5}
+    cell = _fake_cell(tmp_path, "vin-news-k20-f5", vin, 30, [0.4])
+    (cell / "device.json").write_text(json.dumps(
+        {"backend": "cpu", "device_kind": "cpu", "host_cpu": "AMD EPYC, avx512"}))
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    row = next(line for line in text.splitlines() if line.startswith("| vin-news-k20-f5 "))
+    assert row.split("|")[3].strip() == "cpu (AMD EPYC, avx512)"
