@@ -24,6 +24,7 @@ from importlib import resources
 import numpy as np
 
 from jgppn.fileio import atomic_open
+from jgppn.mechanisms import MECHANISMS
 from jgppn.models import PlannerConfig
 
 PACKAGE = "jgppn.pretrained_data"
@@ -38,9 +39,16 @@ def _files():
     return resources.files(PACKAGE)
 
 
-def pretrained_names() -> list[str]:
-    """The names of the shipped planners, sorted."""
-    return sorted(p.name[:-5] for p in _files().iterdir() if p.name.endswith(".json"))
+def pretrained_names(mechanism: str | None = None) -> list[str]:
+    """The names of the shipped planners, sorted; with ``mechanism`` (``"news"``, ``"moore"``,
+    ``"diffdrive"``) only those planning with that kernel."""
+    names = sorted(p.name[:-5] for p in _files().iterdir() if p.name.endswith(".json"))
+    if mechanism is None:
+        return names
+    if mechanism not in MECHANISMS:
+        raise PretrainedError(f"mechanism={mechanism!r}: one of {', '.join(MECHANISMS)}")
+    return [name for name in names
+            if pretrained_info(name)["config"]["mechanism"] == mechanism]
 
 
 def pretrained_info(name: str) -> dict:

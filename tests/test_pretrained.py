@@ -32,6 +32,16 @@ def test_at_least_the_15x15_news_planners_ship():
     assert any(n.startswith("gppn-news-15") for n in names), names
 
 
+def test_names_by_mechanism_partition_the_shipped_planners():
+    by_kernel = {m: pt.pretrained_names(m) for m in ("news", "moore", "diffdrive")}
+    assert sorted(sum(by_kernel.values(), [])) == pt.pretrained_names()
+    for mechanism, names in by_kernel.items():
+        assert all(pt.pretrained(n)[0].mechanism == mechanism for n in names), by_kernel
+    assert "gppn-news-15" in by_kernel["news"] and "vin-diffdrive-15" in by_kernel["diffdrive"]
+    with pytest.raises(pt.PretrainedError, match="mechanism='hex'"):
+        pt.pretrained_names("hex")
+
+
 def test_loading_needs_no_training_code():
     """A fresh interpreter: loading a shipped planner imports neither the training loop nor
     orbax."""
