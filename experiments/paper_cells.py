@@ -55,6 +55,8 @@ class Cell:
     l_q: int = 600
     data: str = "jgppn"  # or "authors": made by their generator (experiments.authors_dataset)
     train: int = TRAIN  # training mazes, one of SPLITS (Table 4)
+    tag: str = ""  # the name's last part, telling this cell from one of the same settings
+    # but another epoch budget (e.g. "e30": 30 epochs where the first run had 8)
 
     def __post_init__(self):
         if self.train not in SPLITS:
@@ -80,6 +82,8 @@ class Cell:
             name += f"-{self.data}data"
         if self.train != TRAIN:
             name += f"-n{self.train // 1000}k"
+        if self.tag:
+            name += f"-{self.tag}"
         return name
 
     def train_config(self) -> TrainConfig:
@@ -114,6 +118,10 @@ CELLS = (
          l_h=75, l_q=300),
     Cell("vin", "moore", 30, 5, 30, "Table 6 VIN Moore at the paper's best (K, F)"),
     Cell("vin", "diffdrive", 30, 3, 30, "Table 6 VIN DiffDrive at the paper's best (K, F)"),
+    # GPPN DiffDrive for the paper's 30 epochs: after 8 it is below VIN's 30 (Table 2's
+    # comparison is at 30 each)
+    Cell("gppn", "diffdrive", 30, 9, 30, "Table 2 GPPN DiffDrive for the paper's 30 epochs",
+         tag="e30"),
     # GPPN's seed spread (Table 5) and learning rates (Table 9), each at the 8 epochs of the
     # seed-0, lr 1e-3 cell it is compared with
     Cell("gppn", "news", 20, 11, 8, "Table 5 GPPN NEWS seed 1", seed=1),

@@ -1,6 +1,7 @@
 """Paper-scale cells: their settings are the paper's, their files are published as they
 land, and the report shows them beside the paper's numbers."""
 
+import dataclasses
 import json
 
 import jax
@@ -51,6 +52,10 @@ def test_cells_run_at_the_papers_settings():
                      "gppn-news-k20-f11-n10k": (10000, 2000, 2000),
                      "vin-news-k20-f5-n100k": (100000, 10000, 10000),
                      "gppn-news-k20-f11-n100k": (100000, 10000, 10000)}
+    longer = pc.CELLS_BY_NAME["gppn-diffdrive-k30-f9-e30"]  # Table 6's cell, given 30 epochs
+    assert dataclasses.replace(longer, epochs=8, tag="", why="") == dataclasses.replace(
+        pc.CELLS_BY_NAME["gppn-diffdrive-k30-f9"], why="")
+    assert longer.epochs == 30 and longer.train_config().epochs == 30
     for cell in pc.CELLS:  # GPPN's seed and learning-rate cells match its Table 6 cell
         if cell.model == "gppn" and (cell.seed or cell.lr != 1e-3):
             assert (cell.mechanism, cell.k, cell.f, cell.epochs) == ("news", 20, 11, 8)
