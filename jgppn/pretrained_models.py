@@ -47,8 +47,11 @@ def pretrained_names(mechanism: str | None = None) -> list[str]:
         return names
     if mechanism not in MECHANISMS:
         raise PretrainedError(f"mechanism={mechanism!r}: one of {', '.join(MECHANISMS)}")
-    return [name for name in names
-            if pretrained_info(name)["config"]["mechanism"] == mechanism]
+    return [name for name in names if _read_info(name)["config"]["mechanism"] == mechanism]
+
+
+def _read_info(name: str) -> dict:
+    return json.loads(_files().joinpath(f"{name}.json").read_text())
 
 
 def pretrained_info(name: str) -> dict:
@@ -57,7 +60,7 @@ def pretrained_info(name: str) -> dict:
     if name not in names:
         raise PretrainedError(f"unknown pretrained planner {name!r}; shipped: "
                               f"{', '.join(names) or 'none'}")
-    return json.loads(_files().joinpath(f"{name}.json").read_text())
+    return _read_info(name)
 
 
 def pretrained(name: str) -> tuple[PlannerConfig, dict]:
