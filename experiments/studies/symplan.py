@@ -1,0 +1,344 @@
+"""SymPlan's 2D-navigation table (Zhao et al., ICLR 2023): VIN, GPPN, ConvGPPN, SymVIN and
+SymGPPN trained by one protocol, each over vmapped seeds, beside the published numbers.
+
+    python -m experiments.studies.symplan --preset cpu [--until-epoch N] [--out results_cpu]
+    python -m experiments.studies.symplan --preset paper --size 28      # SymPlan's protocol
+    python -m experiments.studies.symplan --preset cpu --generalise     # 15 -> 28/49/99
+
+Each planner is one sweep (:func:`jgppn.sweeps.sweep.run_sweep`: its seeds stacked on a run
+axis, checkpointed after every epoch) in ``OUT/symplan/<preset>/m<size>/<planner>/``.
+``--until-epoch N`` stops every planner after epoch N (a rerun continues from there), so a
+CPU budget advances all five planners together; the table labels a planner that has not
+finished "N of 30 epochs" and reports its validation metrics at its latest epoch. Then
+``table.md`` / ``table.json`` and ``curves.png`` (validation %Success per epoch, mean over
+seeds) are written beside the planners' folders.
+
+**The protocol** (:data:`PROTOCOL`; SymPlan's text, its code where the text is silent):
+10k/2k/2k maps per size, K = 30, F = 3/5/5 for sizes 15/28/50, 30 epochs, batch 32, RMSprop
+lr 1e-3 (eps 1e-6, decay 0.99), gradient norm clipped to 5, 3 seeds, l_h 150, l_q 40, D4,
+the plain 1×1 readout, cross-entropy over all cells as they train, %Success and %Optimal as
+they measure them (every reachable start state; jgppn's metrics are the same definitions).
+
+**Where our data differ from theirs.** The generator is the GPPN authors' recursive
+backtracker with decimation d ~ U[0, 1] per maze and a uniform free goal, which SymPlan's
+code also uses, but: (1) their valid and test maps are drawn first and a training map equal
+to one of them is redrawn, while jgppn's splits are drawn independently (duplicates are
+possible; at 15×15 with decimation they are rare); (2) their action order is
+[N, W, S, E] and ours [N, E, W, S] (a relabelling; every planner here learns its own
+readout); (3) their labels break ties between optimal actions uniformly at random, as ours
+do; (4) even sizes (28, 50) have no wall border on the bottom and right side in both
+generators (the rooms sit at odd indices), which is why SymPlan's code ships 15/27/49 maps:
+``--size`` takes any size, and the paper preset defaults to SymPlan's names 15/28/50.
+
+Presets: ``paper`` (the protocol above); ``cpu``: the protocol at 15×15 on 2k/500/500 maps,
+with SymVIN's and SymGPPN's l_q divided by |G| (5 regular D4 fields = 40 channels, the
+channel width of VIN and ConvGPPN; SymPlan's code has this as its ``divide_by_size`` option)
+so that a 2-core CPU can train all five; ``smoke``: 7×7, seconds, for the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import sys
+
+import numpy as np
+
+from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
+from jgppn.models import PlannerConfig
+from jgppn.sweeps.sweep import run_sweep
+from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec
+from jgppn.train.training import TrainConfig
+
+PLANNERS = ("vin", "gppn", "convgppn", "symvin", "symgppn")
+NAMES = {"vin": "VIN", "gppn": "GPPN", "convgppn": "ConvGPPN", "symvin": "SymVIN",
+         "symgppn": "SymGPPN"}
+# Table 1 of the SymPlan submission: averaged test success rate (%), 10k maps, 2D navigation.
+PUBLISHED = {15: {"vin": 66.97, "gppn": 96.36, "convgppn": 99.75, "symvin": 98.99,
+                  "symgppn": 99.98},
+             28: {"vin": 67.57, "gppn": 95.77, "convgppn": 99.09, "symvin": 98.14,
+                  "symgppn": 99.86},
+             50: {"vin": 57.92, "gppn": 91.84, "convgppn": 97.21, "symvin": 86.20,
+                  "symgppn": 99.49}}
+KERNEL = {15: 3, 28: 5, 50: 5}  # F by maze size
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """The training protocol of one preset (see the module docstring)."""
+
+    train_size: int = 10000
+    valid_size: int = 2000
+    test_size: int = 2000
+    k: int = 30
+    epochs: int = 30
+    batch_size: int = 32
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 5.0
+    seeds: int = 3
+    l_h: int = 150
+    l_q: int = 40
+    group: str = "d4"
+    divide_by_group: bool = False  # SymVIN/SymGPPN l_q = l_q / |G| (SymPlan's divide_by_size)
+    sizes: tuple[int, ...] = (15, 28, 50)
+    test_mazes: int = 1000  # per size in the generalisation test
+    eval_batch_size: int = 100
+
+    def kernel(self, size: int) -> int:
+        """F at maze side ``size``: SymPlan's 3/5/5 for 15/28/50, 5 above 15 otherwise."""
+        return KERNEL.get(size, 3 if size <= 15 else 5)
+
+    def planner(self, model: str, size: int) -> PlannerConfig:
+        l_q = self.l_q
+        if self.divide_by_group and model in ("symvin", "symgppn"):
+            l_q = max(1, l_q // (8 if self.group == "d4" else 4))
+        return PlannerConfig(model=model, mechanism="news", k=self.k, f=self.kernel(size),
+                             l_h=self.l_h, l_q=l_q, group=self.group)
+
+
+PROTOCOL = Protocol()
+PRESETS = {
+    "paper": PROTOCOL,
+    "cpu": dataclasses.replace(PROTOCOL, train_size=2000, valid_size=500, test_size=500,
+                               divide_by_group=True, sizes=(15,), test_mazes=200),
+    "smoke": dataclasses.replace(PROTOCOL, train_size=32, valid_size=16, test_size=16, k=3,
+                                 epochs=2, batch_size=16, seeds=2, l_h=4, l_q=8,
+                                 divide_by_group=True, sizes=(7,), test_mazes=8,
+                                 eval_batch_size=16),
+}
+
+
+def spec_for(protocol: Protocol, model: str, size: int, data_dir: str) -> SweepSpec:
+    """One planner's sweep: all its seeds as one group."""
+    train = TrainConfig(planner=protocol.planner(model, size), epochs=protocol.epochs,
+                        batch_size=protocol.batch_size, optimizer="rmsprop",
+                        eval_batch_size=protocol.eval_batch_size)
+    return SweepSpec(name=f"symplan-{model}-m{size}", base=train,
+                     grid={"seed": list(range(protocol.seeds)),
+                           "learning_rate": [protocol.learning_rate],
+                           "max_grad_norm": [protocol.max_grad_norm]},
+                     data=DataSpec(size=size, train_size=protocol.train_size,
+                                   valid_size=protocol.valid_size,
+                                   test_size=protocol.test_size, dir=data_dir))
+
+
+class _Pause(Exception):
+    """Raised from the epoch hook to stop a planner at ``--until-epoch`` (it resumes)."""
+
+
+def train_planners(protocol: Protocol, size: int, root: str, data_dir: str,
+                   until_epoch: int | None, chunk="auto", progress: bool = True) -> None:
+    """Train (or continue) every planner up to ``until_epoch`` (None: to the end)."""
+    def pause(group, epoch, row):
+        if until_epoch is not None and epoch >= until_epoch and epoch < protocol.epochs:
+            raise _Pause
+
+    for model in PLANNERS:
+        spec = spec_for(protocol, model, size, data_dir)
+        out = os.path.join(root, model)
+        group_dir = os.path.join(out, "groups", spec.groups()[0].name)
+        history = os.path.join(group_dir, "history.jsonl")
+        done = len(read_jsonl(history)) if os.path.exists(history) else 0
+        if until_epoch is not None and done >= min(until_epoch, protocol.epochs) and not \
+                os.path.exists(os.path.join(group_dir, "result.json")) and \
+                done < protocol.epochs:
+            continue  # already at this budget
+        try:
+            run_sweep(spec, out, resume=os.path.exists(os.path.join(out, "spec.json")),
+                      chunk=chunk, progress=progress, on_epoch=pause)
+        except _Pause:
+            pass
+
+
+def _mean_std(values) -> tuple[float, float | None]:
+    values = [100 * v for v in values if v is not None and math.isfinite(v)]
+    if not values:
+        return float("nan"), None
+    return float(np.mean(values)), (float(np.std(values, ddof=1)) if len(values) > 1 else None)
+
+
+def planner_status(protocol: Protocol, model: str, size: int, root: str) -> dict | None:
+    """How far a planner got and its metrics: test metrics once finished, else the latest
+    epoch's validation metrics; None before its first epoch."""
+    spec = spec_for(protocol, model, size, "data")
+    group_dir = os.path.join(root, model, "groups", spec.groups()[0].name)
+    history_path = os.path.join(group_dir, "history.jsonl")
+    if not os.path.exists(history_path):
+        return None
+    history = read_jsonl(history_path)
+    last = history[-1]
+    status = {"model": model, "epochs": last["epoch"], "of": protocol.epochs,
+              "seeds": len(last["val_opt"]),
+              "val_suc_curve": [float(np.mean(r["val_suc"])) for r in history],
+              "val_opt_curve": [float(np.mean(r["val_opt"])) for r in history],
+              "train_hours": sum(r.get("wall_seconds", 0.0) for r in history) / 3600}
+    result_path = os.path.join(group_dir, "result.json")
+    if os.path.exists(result_path):
+        runs = read_json(result_path)["runs"]
+        status.update(split="test", suc=_mean_std([r["test_suc"] for r in runs]),
+                      opt=_mean_std([r["test_opt"] for r in runs]))
+    else:
+        status.update(split="validation", suc=_mean_std(last["val_suc"]),
+                      opt=_mean_std(last["val_opt"]))
+    return status
+
+
+def _pm(pair) -> str:
+    mean, std = pair
+    if not math.isfinite(mean):
+        return "--"
+    return f"{mean:.1f}" + (f" ± {std:.1f}" if std is not None else "")
+
+
+def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict]) -> str:
+    published = PUBLISHED.get(size, {})
+    lines = [f"# SymPlan's 2D navigation at {size}x{size}: `{preset}` preset", "",
+             f"{protocol.train_size}/{protocol.valid_size}/{protocol.test_size} maps, K "
+             f"{protocol.k}, F {protocol.kernel(size)}, batch {protocol.batch_size}, RMSprop lr "
+             f"{protocol.learning_rate:g}, clip {protocol.max_grad_norm:g}, l_h {protocol.l_h}, "
+             f"l_q {protocol.l_q}" + (" (SymVIN/SymGPPN: l_q / |G| fields)"
+                                      if protocol.divide_by_group else "")
+             + f", group {protocol.group}, {protocol.seeds} seeds (mean ± std).", "",
+             "| planner | epochs | split | %Success | %Optimal | SymPlan test %Success |",
+             "|---|---|---|---|---|---|"]
+    for row in rows:
+        epochs = (f"{row['epochs']}" if row["epochs"] >= row["of"]
+                  else f"{row['epochs']} of {row['of']} epochs")
+        paper = published.get(row["model"])
+        lines.append(f"| {NAMES[row['model']]} | {epochs} | {row['split']} | {_pm(row['suc'])} "
+                     f"| {_pm(row['opt'])} | {paper if paper is not None else '--'} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(path: str, rows: list[dict], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for row in rows:
+        curve = 100 * np.asarray(row["val_suc_curve"])
+        ax.plot(np.arange(1, len(curve) + 1), curve, marker="o", label=NAMES[row["model"]])
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("validation %Success (mean over seeds)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def write_table(protocol: Protocol, preset: str, size: int, root: str) -> str:
+    rows = [s for s in (planner_status(protocol, m, size, root) for m in PLANNERS) if s]
+    text = table_markdown(protocol, preset, size, rows)
+    with atomic_open(os.path.join(root, "table.md"), "w") as handle:
+        handle.write(text)
+    write_json(os.path.join(root, "table.json"), {"preset": preset, "size": size,
+                                                  "protocol": dataclasses.asdict(protocol),
+                                                  "planners": rows})
+    if rows:
+        plot_curves(os.path.join(root, "curves.png"), rows,
+                    f"SymPlan protocol, {size}x{size} ({preset} preset)")
+    return text
+
+
+def generalisation_ks(k: int, size: int) -> tuple[tuple[str, int], ...]:
+    """(mode, K) at test size ``size``: K as trained, and SymPlan's K = round(√2·M)."""
+    return (("fixed", k), ("sqrt2-m", max(1, round(math.sqrt(2) * size))))
+
+
+def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_dir: str) -> str:
+    """Test every planner trained at ``train_size`` (its selected parameters, each seed) on
+    fresh mazes of each test size, with K fixed and with K = √2·M; a table, cached per cell."""
+    import jax
+
+    from experiments.paper.size_generalisation import _params
+    from jgppn.sweeps.sweep import load_or_build_dataset
+    from jgppn.train.training import jit_evaluate, split_arrays
+
+    lines = [f"# Size generalisation: trained on {train_size}x{train_size}, "
+             f"{protocol.test_mazes} fresh test mazes per size", "",
+             "| planner | test size | K | %Success | %Optimal |", "|---|---|---|---|---|"]
+    for model in PLANNERS:
+        spec = spec_for(protocol, model, train_size, data_dir)
+        group = spec.groups()[0]
+        gdir = os.path.join(root, model, "groups", group.name)
+        if not os.path.exists(os.path.join(gdir, "checkpoints")):
+            continue
+        params = None
+        for m in test_sizes:
+            for mode, k in generalisation_ks(protocol.k, m):
+                path = os.path.join(gdir, f"generalisation-{m}x{m}-k{k}.json")
+                if os.path.exists(path):
+                    results = read_json(path)
+                else:
+                    params = _params(gdir) if params is None else params
+                    data_spec = dataclasses.replace(spec.data, size=m,
+                                                    train_size=protocol.batch_size,
+                                                    valid_size=1,
+                                                    test_size=protocol.test_mazes)
+                    test = split_arrays("news", load_or_build_dataset(
+                        spec.replace(data=data_spec), "news", m, progress=False).test)
+                    config = spec.train_config(group)
+                    config = dataclasses.replace(config, planner=dataclasses.replace(
+                        config.planner, k=k))  # the same weights at any size and K
+                    results = []
+                    for i in range(protocol.seeds):
+                        one = jax.tree.map(lambda x, i=i: x[i], params)
+                        _, opt, suc, _ = jit_evaluate(config, one, test)
+                        results.append({"test_opt": float(opt), "test_suc": float(suc)})
+                    write_json(path, results)
+                lines.append(f"| {NAMES[model]} | {m} | {k} ({mode}) | "
+                             f"{_pm(_mean_std([r['test_suc'] for r in results]))} | "
+                             f"{_pm(_mean_std([r['test_opt'] for r in results]))} |")
+    text = "\n".join(lines) + "\n"
+    with atomic_open(os.path.join(root, "generalisation.md"), "w") as handle:
+        handle.write(text)
+    return text
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.studies.symplan",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
+    parser.add_argument("--size", type=int, help="maze size (default: the preset's first)")
+    parser.add_argument("--until-epoch", type=int, help="stop every planner after this epoch")
+    parser.add_argument("--out", default="results_cpu")
+    parser.add_argument("--data-dir", default="data")
+    parser.add_argument("--chunk", default="auto", help="runs at once per device")
+    parser.add_argument("--generalise", action="store_true",
+                        help="test the trained planners at 15/28/49/99 instead of training")
+    parser.add_argument("--table-only", action="store_true", help="only write the table")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    protocol = PRESETS[args.preset]
+    size = args.size or protocol.sizes[0]
+    if size < 5:
+        parser.error(f"--size {size}: mazes are at least 5x5")
+    if args.until_epoch is not None and args.until_epoch < 1:
+        parser.error(f"--until-epoch {args.until_epoch}: give an epoch >= 1")
+    root = os.path.join(args.out, "symplan", args.preset, f"m{size}")
+    if args.generalise:
+        sizes = (9, 11) if args.preset == "smoke" else (15, 28, 49, 99)
+        print(generalise(protocol, size, sizes, root, args.data_dir))
+        return 0
+    if not args.table_only:
+        chunk = args.chunk if args.chunk in ("auto", "all") else int(args.chunk)
+        try:
+            train_planners(protocol, size, root, args.data_dir, args.until_epoch, chunk,
+                           not args.quiet)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+    print(write_table(protocol, args.preset, size, root))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""The SymPlan protocol preset and study driver (experiments.studies.symplan)."""
+
+import json
+import os
+
+import pytest
+
+from experiments.studies import symplan
+
+
+def test_paper_preset_is_symplans_protocol():
+    """The numbers of SymPlan's text (10k/2k/2k maps, K 30, F 3/5/5, 30 epochs, batch 32,
+    RMSprop 1e-3, clip 5, 3 seeds, l_h 150, l_q 40, D4, the plain readout)."""
+    p = symplan.PRESETS["paper"]
+    assert (p.train_size, p.valid_size, p.test_size) == (10000, 2000, 2000)
+    assert (p.k, p.epochs, p.batch_size, p.learning_rate, p.max_grad_norm, p.seeds) == (
+        30, 30, 32, 1e-3, 5.0, 3)
+    assert [p.kernel(m) for m in (15, 28, 50)] == [3, 5, 5]
+    for model in symplan.PLANNERS:
+        spec = symplan.spec_for(p, model, 28, "data")
+        (group,) = spec.groups()
+        config = spec.train_config(group)
+        assert (config.planner.k, config.planner.f, config.planner.l_h, config.planner.l_q,
+                config.planner.group, config.planner.equivariant_head) == (
+            30, 5, 150, 40, "d4", False)
+        assert (config.epochs, config.batch_size, config.optimizer) == (30, 32, "rmsprop")
+        runs = spec.runs()
+        assert [r["seed"] for r in runs] == [0, 1, 2]
+        assert {(r["learning_rate"], r["max_grad_norm"]) for r in runs} == {(1e-3, 5.0)}
+
+
+def test_cpu_preset_divides_the_symmetric_widths_by_the_group():
+    p = symplan.PRESETS["cpu"]
+    assert p.planner("symgppn", 15).l_q == 5 and p.planner("symvin", 15).l_q == 5
+    assert p.planner("convgppn", 15).l_q == 40 and p.planner("vin", 15).l_q == 40
+
+
+def test_generalisation_uses_sqrt2_m():
+    assert symplan.generalisation_ks(30, 99) == (("fixed", 30), ("sqrt2-m", 140))
+    assert symplan.generalisation_ks(30, 15) == (("fixed", 30), ("sqrt2-m", 21))
+
+
+def _fake_history(root, protocol, model, epochs, finished):
+    spec = symplan.spec_for(protocol, model, 15, "data")
+    gdir = os.path.join(root, model, "groups", spec.groups()[0].name)
+    os.makedirs(gdir)
+    with open(os.path.join(gdir, "history.jsonl"), "w") as handle:
+        for epoch in range(1, epochs + 1):
+            row = {"epoch": epoch, "val_suc": [0.5, 0.7], "val_opt": [0.4, 0.6],
+                   "wall_seconds": 36.0}
+            handle.write(json.dumps(row) + "\n")
+    if finished:
+        runs = [{"test_suc": 0.9, "test_opt": 0.8}, {"test_suc": 0.95, "test_opt": 0.9}]
+        with open(os.path.join(gdir, "result.json"), "w") as handle:
+            json.dump({"runs": runs}, handle)
+
+
+def test_table_labels_unfinished_planners_and_reports_test_of_finished(tmp_path):
+    protocol = symplan.PRESETS["cpu"]
+    root = str(tmp_path)
+    _fake_history(root, protocol, "gppn", 4, finished=False)
+    _fake_history(root, protocol, "symgppn", 30, finished=True)
+    text = symplan.write_table(protocol, "cpu", 15, root)
+    rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()
+            if line.startswith("| ") and "planner" not in line}
+    assert set(rows) == {"GPPN", "SymGPPN"}
+    # by hand: mean of 50 and 70 is 60.0, sample std 14.1; test 92.5 ± 3.5
+    assert "4 of 30 epochs | validation | 60.0 ± 14.1 | 50.0 ± 14.1 | 96.36" in rows["GPPN"]
+    assert "| 30 | test | 92.5 ± 3.5 | 85.0 ± 7.1 | 99.98" in rows["SymGPPN"]
+    assert os.path.exists(tmp_path / "curves.png")
+
+
+@pytest.mark.parametrize("bad", [["--until-epoch", "0"], ["--size", "3"]])
+def test_bad_arguments_are_named(bad, capsys):
+    with pytest.raises(SystemExit) as err:
+        symplan.main(["--preset", "smoke", *bad])
+    assert err.value.code == 2
+    assert bad[1] in capsys.readouterr().err
