@@ -35,7 +35,7 @@ docs: $(DOCS_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
 bench: $(STAMP)
-	$(PY) -m experiments.bench_data
+	$(PY) -m experiments.bench.bench_data
 
 # The prepared device check, on a machine whose python already has JAX with CUDA (no venv,
 # nothing installed): results under results_gpu/<device>/ as it goes.

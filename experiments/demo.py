@@ -23,18 +23,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jgppn.data import build_dataset, save_dataset
-from jgppn.fileio import read_jsonl
-from jgppn.metrics import policy_metrics
+from jgppn.io.fileio import read_jsonl
 from jgppn.models import PlannerConfig, make_planner
-from jgppn.planning import (
+from jgppn.train.run import fit, load_run, restore_best_params
+from jgppn.train.training import TrainConfig, split_arrays
+from jgppn.worlds.data import build_dataset, save_dataset
+from jgppn.worlds.metrics import policy_metrics
+from jgppn.worlds.planning import (
     optimal_actions,
     optimal_distances,
     unreachable_distance,
     value_iteration_actions,
 )
-from jgppn.run import fit, load_run, restore_best_params
-from jgppn.training import TrainConfig, split_arrays
 
 PLANNERS = {"vin": dict(k=10, f=5), "gppn": dict(k=10, f=7)}  # the cpu preset's best
 
@@ -62,7 +62,7 @@ def draw(path, mechanism, maze, goal_map, optimal, policies, curves):
     """One PNG: optimal policy, each planner's policy with its mistakes, learning curves."""
     import matplotlib.pyplot as plt  # headless, matplotlib falls back to Agg by itself
 
-    from jgppn import plot
+    from jgppn.analysis import plot
 
     fig, axes = plt.subplots(1, 2 + len(policies), figsize=(4.2 * (2 + len(policies)), 4.2))
     plot.draw_policy(maze, optimal, mechanism, goal=goal_map, ax=axes[0],

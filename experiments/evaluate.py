@@ -3,7 +3,8 @@
     python -m experiments.evaluate RUN_DIR [--data PATH] [--splits valid,test]
 
 or a model trained with the authors' PyTorch code (their ``.pth``, or its state_dict's arrays
-as ``.npz``; see :mod:`jgppn.torch_checkpoint`), with the planner sizes it was trained with:
+as ``.npz``; see :mod:`jgppn.weights.torch_checkpoint`), with the planner sizes it was
+trained with:
 
     python -m experiments.evaluate --torch-checkpoint FILE.pth --model gppn --mechanism news \
         --k 20 --f 9 [--l-h 150] [--l-q 600] [--torch-key best_model|model] --data DATA.npz
@@ -14,8 +15,8 @@ mazes of any size:
     python -m experiments.evaluate --pretrained gppn-news-15 [--data PATH | --mechanism news \
         --size 28] [--mazes 1000]
 
-The same command as ``jgppn evaluate`` (:func:`jgppn.commands.run_evaluate`); the functions
-behind it are :mod:`jgppn.evaluate`'s, re-exported here for scripts that import them from
+The same command as ``jgppn evaluate`` (:func:`jgppn.cli.commands.run_evaluate`); the functions
+behind it are :mod:`jgppn.analysis.evaluate`'s, re-exported here for scripts that import them from
 this module.
 """
 
@@ -23,8 +24,7 @@ from __future__ import annotations
 
 import sys
 
-from jgppn.commands import command_main
-from jgppn.evaluate import (
+from jgppn.analysis.evaluate import (
     evaluate_pretrained,
     evaluate_run,
     evaluate_torch_checkpoint,
@@ -32,6 +32,7 @@ from jgppn.evaluate import (
     split_result,
     splits_results,
 )
+from jgppn.cli.commands import command_main
 
 __all__ = ["evaluate_pretrained", "evaluate_run", "evaluate_torch_checkpoint", "main",
            "split_line", "split_result", "splits_results"]

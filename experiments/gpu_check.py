@@ -5,7 +5,7 @@ that the time goes to measuring, not debugging. It runs from a checkout on an im
 JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this order:
 
 1. ``environment``: JAX version, backend, devices, their memory.
-2. ``train``: :func:`experiments.bench_train.bench` rows (an epoch of training and the
+2. ``train``: :func:`experiments.bench.bench_train.bench` rows (an epoch of training and the
    evaluation pass, after compilation) for VIN, GPPN and Hyper-VIN at the paper's sizes
    (15x15 NEWS, batch 32; VIN K=20 F=5, GPPN K=20 F=9, l_h 150 / l_q 600; Hyper-VIN K=20 F=3
    at Table 10's l_h 75 / l_q 300), each in float32 at the highest matmul precision, at JAX's
@@ -13,10 +13,10 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    planner implementation the build offers (patch matmuls and ``lax.conv``), with compile
    seconds, matmul TFLOP/s achieved, XLA's memory analysis of both programs and the device's
    peak memory, and GPPN once more with the drivers' in-epoch progress callback.
-3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweep` programs) against
+3. ``sweep``: a GPPN epoch of 1, 8 and 64 vmapped seeds (:mod:`jgppn.sweeps.sweep` programs) against
    the single run: the summed rate over the single run's (target: 8 seeds >= 4x).
 4. ``paper_run``: paper-scale cells of :mod:`experiments.paper_cells`, one after another, at
-   exactly each cell's settings, through :func:`jgppn.run.fit`, for as many epochs as the
+   exactly each cell's settings, through :func:`jgppn.train.run.fit`, for as many epochs as the
    budget leaves (``--cells``; by default every cell not finished in
    ``results_cpu/paper-cells/``, in that module's order, whose first is ``gppn-moore-k30-f9``,
    the first cell that a 2-core CPU cannot finish within one session); the full run's time is
@@ -49,11 +49,11 @@ import jax
 import numpy as np
 
 from experiments.paper_cells import CELLS, CELLS_BY_NAME, Cell, is_finished, publish
-from jgppn.data import build_dataset
-from jgppn.fileio import atomic_open
+from jgppn.io.fileio import atomic_open
 from jgppn.models import PlannerConfig
-from jgppn.run import fit
-from jgppn.training import TrainConfig, prepare_data
+from jgppn.train.run import fit
+from jgppn.train.training import TrainConfig, prepare_data
+from jgppn.worlds.data import build_dataset
 
 PRECISIONS = ("float32", "tf32", "bfloat16")  # highest fp32 / JAX's default / bf16 compute
 
@@ -185,12 +185,12 @@ def check_environment(rec: Recorder) -> None:
 
 
 def check_train(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> None:
-    from experiments.bench_train import bench
+    from experiments.bench.bench_train import bench
 
     dataset = build_dataset(0, "news", sizes.maze, sizes.bench_batches * sizes.batch,
                             sizes.batch, sizes.eval_mazes, progress=False)
     data = prepare_data(dataset)
-    from jgppn.progress import BatchProgress
+    from jgppn.io.progress import BatchProgress
 
     for name, precision, impl, progress in train_variants(sizes):
         label = {"model": name, "precision": precision, "impl": impl,
@@ -222,7 +222,8 @@ def check_train(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> 
 
 
 def _mib(stats: dict | None) -> float | None:
-    """The total of :func:`experiments.bench_train.memory_stats` in MiB (None: no analysis)."""
+    """The total of :func:`experiments.bench.bench_train.memory_stats` in MiB (None: no
+    analysis)."""
     return None if not stats else round(stats["total"] / 2**20, 4)
 
 
@@ -247,8 +248,8 @@ def train_variants(sizes: Sizes) -> list[tuple[str, str, str, bool]]:
 
 
 def check_sweep(rec: Recorder, sizes: Sizes, budget: Budget, reserve: float) -> None:
-    from experiments.bench_sweep import prepare
-    from jgppn.sweep import run_mesh
+    from experiments.bench.bench_sweep import prepare
+    from jgppn.sweeps.sweep import run_mesh
 
     mesh = run_mesh()
     n_train = sizes.batch * sizes.sweep_batches
@@ -323,7 +324,7 @@ def cell_settings(sizes: Sizes, cell: Cell) -> tuple[TrainConfig, tuple[int, int
 
 def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_dir: str,
                 cell: Cell) -> list[float]:
-    """One cell through :func:`jgppn.run.fit`, resumed from ``runs_dir`` when it holds the
+    """One cell through :func:`jgppn.train.run.fit`, resumed from ``runs_dir`` when it holds the
     cell; adds its rows and returns the wall seconds of the epochs it ran."""
     config, counts = cell_settings(sizes, cell)
     tic = time.perf_counter()

@@ -27,11 +27,11 @@ import re
 import shutil
 import sys
 
-from jgppn.data import build_dataset, load_dataset, save_dataset
-from jgppn.fileio import atomic_open, read_json, read_jsonl
+from jgppn.io.fileio import atomic_open, read_json, read_jsonl
 from jgppn.models import PlannerConfig
-from jgppn.run import fit, training_hours
-from jgppn.training import HParams, TrainConfig
+from jgppn.train.run import fit, training_hours
+from jgppn.train.training import HParams, TrainConfig
+from jgppn.worlds.data import build_dataset, load_dataset, save_dataset
 
 SIZE, TRAIN, VALID, TEST = 15, 25000, 5000, 5000
 # Table 4's dataset sizes: training mazes -> (validation, test) mazes
@@ -53,7 +53,8 @@ class Cell:
     data_seed: int = 0
     l_h: int = 150
     l_q: int = 600
-    data: str = "jgppn"  # or "authors": made by their generator (experiments.authors_dataset)
+    # or "authors": made by their generator (experiments.studies.authors_dataset)
+    data: str = "jgppn"
     train: int = TRAIN  # training mazes, one of SPLITS (Table 4)
     tag: str = ""  # the name's last part, telling this cell from one of the same settings
     # but another epoch budget (e.g. "e30": 30 epochs where the first run had 8)

@@ -5,7 +5,7 @@
 Reads ``OUT/<table>/<preset>/result.json`` and ``table.md`` of every table that has run (any
 preset), and writes ``OUT/REPORT.md`` (or ``--report``): an index saying which preset
 produced each table, then each table's markdown with its figures, paper before cpu before
-smoke. A preset trained for another epoch budget (``cpu-e80``, from ``experiments.doom3d
+smoke. A preset trained for another epoch budget (``cpu-e80``, from ``experiments.paper.doom3d
 --epochs 80``) is listed with its preset, after it.
 """
 
@@ -19,11 +19,11 @@ import sys
 
 import numpy as np
 
+from experiments.paper.tables import NAMES as ORDER  # most important first
 from experiments.paper_cells import train_size_of
-from experiments.run_all import NAMES as ORDER  # most important first
-from jgppn import reproduce as rp
-from jgppn.fileio import atomic_open
-from jgppn.run import cores_used, training_hours
+from jgppn.analysis import reproduce as rp
+from jgppn.io.fileio import atomic_open
+from jgppn.train.run import cores_used, training_hours
 
 REDUCED_NOTE = ("> **A different experiment.** The paper's numbers in parentheses come from its "
                 "own setting (15x15 mazes, 25k training mazes, l_h 150 / l_q 600, 30 epochs), "
@@ -41,7 +41,7 @@ def build_report(results: list[dict], report_dir: str, out_root: str | None = No
                                              in ORDER else len(ORDER), r["experiment"],
                                              rp.preset_order(r["preset"]), r["dir"]))
     lines = ["# jgppn: the paper's tables and figures, reproduced", "",
-             "The paper's numbers (from `jgppn/paper_tables.json`) sit beside ours as "
+             "The paper's numbers (from `jgppn/analysis/paper_tables.json`) sit beside ours as "
              "equals only where the settings match: the `paper` preset and the paper-scale "
              "cells. A `cpu` table is a reduced experiment (stated in each section) and "
              "prints the paper's numbers as a reference from another setting; `smoke` is a "
@@ -101,7 +101,7 @@ def paper_cells_section(root: str, tables=None) -> str:
     paper's best (K, F), its Table 6 epochs to each validation %Opt."""
     if not os.path.isdir(root):
         return ""
-    from jgppn.fileio import read_json, read_jsonl
+    from jgppn.io.fileio import read_json, read_jsonl
 
     tables = rp.load_paper_tables() if tables is None else tables
     rows, finished = [], []
@@ -179,8 +179,9 @@ def paper_cells_section(root: str, tables=None) -> str:
             "only; -- not reached in the epochs run). Hours: training epochs' wall time, "
             "evaluation excluded. Cores: the epochs' CPU seconds over their wall seconds "
             "(the host's CPU on an accelerator; -- for cells run before it was recorded); a "
-            "figure well under what the machine gives a run alone (experiments/PERFORMANCE.md)"
-            " means other work shared it, and the hours are longer than the cell's own.\n\n"
+            "figure well under what the machine gives a run alone "
+            "(experiments/bench/PERFORMANCE.md) means other work shared it, and the hours "
+            "are longer than the cell's own.\n\n"
             + table + spread)
 
 
@@ -188,7 +189,7 @@ def _same_but_seed(config: dict) -> str:
     """The settings of a cell's ``config.json`` record, less its training seed and paths; the
     training configuration in its current form, so that a record written before a field was
     added (``format``) matches one written after."""
-    from jgppn.run import config_from_dict, config_to_dict
+    from jgppn.train.run import config_from_dict, config_to_dict
 
     data = os.path.basename(config.get("data") or "")
     train = config_to_dict(config_from_dict(config["config"]))

@@ -6,7 +6,7 @@
 Order: Table 2 (K x F; its runs also give Tables 1, 3 and Figures 2, 3), Table 3, Table 1,
 Table 5 (seed variance), Table 6 (learning speed), Table 7 (maze size), Table 4 (dataset
 size), Figure 2, Figure 3, Table 9 (learning rates), Table 10 (Hyper-VIN, value iteration),
-size generalisation, the 3D ViZDoom table (``experiments.doom3d``: its rendered datasets
+size generalisation, the 3D ViZDoom table (``experiments.paper.doom3d``: its rendered datasets
 under ``--data-dir``/doom3d), and with ``--seeds-beyond N`` (default 32 on an accelerator, 0 on CPU)
 Table 5 again with N seeds. Every table resumes: rerun the same command after an
 interruption and finished cells are skipped. A table that fails is reported and the others
@@ -27,17 +27,10 @@ import time
 from collections.abc import Callable
 from functools import partial
 
-from experiments import variance
-from jgppn import reproduce as rp
-
-STEPS = (("2d-varying-k-f", "varying_k_f"), ("2d-varying-k", "varying_k"),
-         ("2d-varying-f", "varying_f"), ("variance", "variance"),
-         ("2d-learning-speed", "learning_speed"), ("2d-varying-maze-size", "maze_size"),
-         ("2d-varying-train-size", "train_size"), ("sensitivity", "sensitivity"),
-         ("stability", "stability"), ("lr", "lr"), ("hypervin", "hypervin"),
-         ("size-generalisation", "size_generalisation"))
-DOOM = "3d-results"  # the 3D table (experiments.doom3d), run after the 2D ones
-NAMES = tuple(name for name, _ in STEPS) + (DOOM,)
+from experiments import report
+from experiments.paper import variance
+from experiments.paper.tables import DOOM, NAMES, STEPS
+from jgppn.analysis import reproduce as rp
 
 
 def device_plan(devices) -> dict:
@@ -66,17 +59,17 @@ def _names(text: str | None, flag: str) -> list[str]:
 
 
 def run_table(module: str, preset: str, out: str, data_dir: str, chunk, progress: bool) -> int:
-    """One 2D table as ``python -m experiments.<module>`` runs it (its table printed); an
+    """One 2D table as ``python -m experiments.paper.<module>`` runs it (its table printed); an
     exit status (2: bad input)."""
-    experiment = importlib.import_module(f"experiments.{module}").EXPERIMENT
+    experiment = importlib.import_module(f"experiments.paper.{module}").EXPERIMENT
     return rp.run_and_show(experiment, preset, out, data_dir, progress=progress, chunk=chunk)
 
 
 def run_doom(preset: str, out: str, data_dir: str, progress: bool) -> int:
-    """The 3D table (:func:`experiments.doom3d.run`): its run directories under
+    """The 3D table (:func:`experiments.paper.doom3d.run`): its run directories under
     ``OUT/3d-results``, its rendered datasets under ``DATA_DIR/doom3d``, the report's files
     in ``OUT``; an exit status (2: bad input)."""
-    from experiments import doom3d
+    from experiments.paper import doom3d
 
     doom_preset = doom3d.PRESETS[preset]
     doom_out = os.path.join(out, DOOM)
@@ -93,8 +86,6 @@ def run_doom(preset: str, out: str, data_dir: str, progress: bool) -> int:
 
 def write_report(out: str) -> None:
     """``OUT/REPORT.md`` of every finished table (:func:`experiments.report.build_report`)."""
-    from experiments import report
-
     report.write_report(out)
 
 

@@ -4,14 +4,15 @@
     python -m experiments.sweep --models vin,gppn --ks 10,20 --fs vin=5 --fs gppn=9 \
         --seeds 3 --lrs 1e-3,5e-3 --epochs 30 --set base.planner.remat=1 --out DIR
 
-SPEC.json is a :class:`jgppn.sweep_spec.SweepSpec` file (its module doc shows the format; flat
+SPEC.json is a :class:`jgppn.sweeps.sweep_spec.SweepSpec` file (its module doc shows the
+format; flat
 files of format 1, from before, are read too). Flags override its settings. Grid flags take comma
 lists; ``--ks/--fs/--l-hs/--l-qs`` may be repeated as ``MODEL=v1,v2`` for per-model values.
 ``--seeds N`` means seeds 0..N-1, ``--seeds 3,7,9`` an explicit list. ``--set KEY=VALUE``
 (repeatable) sets any setting by its place in the spec (``base.planner.impl=conv``,
 ``grid.l_h=[32,64]``, ``data.seed=3``); VALUE is JSON, or else a string. Writes
 ``DIR/results.jsonl`` (a row per run), ``DIR/summary.md`` and ``DIR/summary.json`` (mean ± std
-over seeds per configuration); see :mod:`jgppn.sweep` for the other files. A bad spec is
+over seeds per configuration); see :mod:`jgppn.sweeps.sweep` for the other files. A bad spec is
 refused before anything is compiled.
 
 Multi-host: start the same command on every host with ``--coordinator HOST:PORT
@@ -25,7 +26,7 @@ import json
 import sys
 
 # Flags of the grid and of common settings; each sets the flat spec key of its name (the
-# grid axis named without the "s", see jgppn.sweep_spec.FLAT_KEYS). --set reaches the rest.
+# grid axis named without the "s", see jgppn.sweeps.sweep_spec.FLAT_KEYS). --set reaches the rest.
 GRID_FLAGS = {  # flag dest -> (flat spec key, element type)
     "models": ("models", str), "mechanisms": ("mechanisms", str), "sizes": ("sizes", int),
     "ks": ("ks", int), "fs": ("fs", int), "l_hs": ("l_hs", int), "l_qs": ("l_qs", int),
@@ -132,7 +133,7 @@ def spec_changes_from_args(args) -> dict:
 
 def spec_from_args(args, changes: dict):
     """The SweepSpec: SPEC's (or the defaults), then ``changes``; every check done."""
-    from jgppn.sweep_spec import SweepSpec
+    from jgppn.sweeps.sweep_spec import SweepSpec
 
     spec = SweepSpec.from_file(args.spec) if args.spec else SweepSpec()
     return spec.replace(**changes) if changes else spec
@@ -187,7 +188,7 @@ def main(argv=None) -> int:
         changes = spec_changes_from_args(args)
         chunk = parse_chunk(args.chunk)
         init_distributed(args)  # jgppn's imports initialise the JAX backend: do this first
-        from jgppn.sweep import run_sweep
+        from jgppn.sweeps.sweep import run_sweep
 
         spec = spec_from_args(args, changes)  # every check, before any compilation
         result = run_sweep(spec, args.out, resume=args.resume, chunk=chunk,
@@ -197,7 +198,7 @@ def main(argv=None) -> int:
         return 2
     import jax
 
-    from jgppn.sweep import summary_markdown
+    from jgppn.sweeps.sweep import summary_markdown
 
     if jax.process_index() != 0:  # process 0 reports for all
         return 0

@@ -3,7 +3,7 @@
     python -m experiments.train --model gppn --mechanism news --k 20 --f 9 \
         --data PATH --epochs 30 --seed 0 --out RUN_DIR [--resume]
 
-The same command as ``jgppn train`` (:func:`jgppn.commands.run_train`), under the name the
+The same command as ``jgppn train`` (:func:`jgppn.cli.commands.run_train`), under the name the
 Makefile, README and scripts of this checkout use.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from jgppn.commands import command_main
+from jgppn.cli.commands import command_main
 
 
 def main(argv=None) -> int:

@@ -1,8 +1,8 @@
-"""``python -m jgppn``: the ``jgppn`` command (:mod:`jgppn.commands`)."""
+"""``python -m jgppn``: the ``jgppn`` command (:mod:`jgppn.cli.commands`)."""
 
 import sys
 
-from jgppn.commands import main
+from jgppn.cli.commands import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,8 +3,8 @@
     .venv/bin/python notebooks/build_notebooks.py
 
 Edit the cells here (or in Jupyter, then clear the outputs) and commit the .ipynb files
-with outputs cleared. Plotting code lives in ``jgppn.plot``, scale and planner probes in
-``jgppn.notebook``, so the cells stay short.
+with outputs cleared. Plotting code lives in ``jgppn.analysis.plot``, scale and planner probes in
+``jgppn.analysis.notebook``, so the cells stay short.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def setup(*imports: str) -> str:
     """The first code cell: imports (plus ``imports``), then the scale from the environment."""
     lines = ["import os", "import warnings", "", "import jax", "import numpy as np", "",
-             "import jgppn", "from jgppn import plot", *imports, "",
+             "import jgppn", "from jgppn.analysis import plot", *imports, "",
              'warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no widgets',
              "scale = notebook_scale(os.environ)  # JGPPN_NOTEBOOK_SCALE = tiny | small | full",
              "print(scale)"]
@@ -49,7 +49,7 @@ QUICKSTART = [
 Mazes and their exact solutions for each transition mechanism, then VIN and GPPN trained
 for a few epochs, their predicted policies and the %Opt / %Suc table; last, the planners that
 ship with jgppn, trained at the paper's scale, on new 15x15 mazes.""",
-             "from jgppn.notebook import longest_path_maze, notebook_scale, train_planners"),
+             "from jgppn.analysis.notebook import longest_path_maze, notebook_scale, train_planners"),
     new_markdown_cell("""\
 ## Mazes, exact distances and optimal policies
 
@@ -152,9 +152,9 @@ The paper (Table 5) reports that GPPN varies less between runs than VIN. Here ev
 of one model trains in **one compiled program** (`jgppn.sweep_train`: the training function
 mapped over a run axis), then we compare learning curves of all seeds and mean ± std with
 the paper's numbers. The full study, with checkpoints and several K, is
-`python -m experiments.seed_sensitivity`.""",
-             "from jgppn.notebook import notebook_scale",
-             "from experiments.seed_sensitivity import paper_seven_runs, paper_tables, "
+`python -m experiments.paper.seed_sensitivity`.""",
+             "from jgppn.analysis.notebook import notebook_scale",
+             "from experiments.paper.seed_sensitivity import paper_seven_runs, paper_tables, "
              "paper_variance", before="import time\n\n"),
     new_code_cell(LOAD_NEWS + """\
 seeds = list(range(scale.seeds))
@@ -204,7 +204,7 @@ A VIN computes a value map `v^k` per iteration (the max over its q-channels), a 
 LSTM hidden state `h^k` (l_h channels per cell; here projected on the first principal
 component of the last one). Both start at the goal and spread outwards through the maze,
 `(F-1)/2` cells per iteration at most: the kernel size F sets the receptive field.""",
-             "from jgppn.notebook import (goal_influence, longest_path_maze, notebook_scale,",
+             "from jgppn.analysis.notebook import (goal_influence, longest_path_maze, notebook_scale,",
              "                            planner_intermediates, receptive_radius, "
              "train_planners)"),
     new_code_cell(LOAD_NEWS + """\

@@ -2,7 +2,7 @@
 
 The tests compile with ``--xla_backend_optimization_level=0`` by default. On the CPU, XLA's
 LLVM optimisation of the suite's tiny programs costs more than they ever run (about half of
-the suite's CPU time; measured in experiments/PERFORMANCE.md). ``JGPPN_TEST_FAST_COMPILE=0``
+the suite's CPU time; measured in experiments/bench/PERFORMANCE.md). ``JGPPN_TEST_FAST_COMPILE=0``
 compiles at XLA's default level instead, as users' programs do; ``JGPPN_TEST_FAST_COMPILE=2``
 also turns LLVM's expensive passes off. The flags are appended to any ``XLA_FLAGS`` already
 set (a level already named there is kept), before JAX starts its backend, and xdist's workers
@@ -62,8 +62,8 @@ _session_compile_cache()
 
 import pytest  # noqa: E402
 
-from jgppn.data import build_dataset  # noqa: E402
-from jgppn.training import prepare_data  # noqa: E402
+from jgppn.train.training import prepare_data  # noqa: E402
+from jgppn.worlds.data import build_dataset  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ def kill_after(epoch: int = 1):
 
 
 # Bad planner flags and the error each gets, the same from every command whose planner flags
-# jgppn.cli generates.
+# jgppn.cli.cli generates.
 PLANNER_FLAG_ERRORS = [
     (["--k", "0"], "k must be an integer >= 1, got 0"),
     (["--f", "4"], "f must be odd"),

@@ -1,5 +1,5 @@
 """Independent plain-Python references for the tests: transition rules written out by hand
-from the original implementation's description (not from jgppn.mechanisms), BFS distances
+from the original implementation's description (not from jgppn.worlds.mechanisms), BFS distances
 and policy rollouts."""
 
 from __future__ import annotations

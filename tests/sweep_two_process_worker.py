@@ -24,9 +24,9 @@ def main(argv) -> int:
                                    num_processes=num_processes, process_id=process_id,
                                    initialization_timeout=60)
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from jgppn.data import load_dataset
-    from jgppn.sweep import run_sweep
-    from jgppn.sweep_spec import SweepSpec
+    from jgppn.sweeps.sweep import run_sweep
+    from jgppn.sweeps.sweep_spec import SweepSpec
+    from jgppn.worlds.data import load_dataset
 
     spec = SweepSpec.from_file(spec_path)
     dataset = load_dataset(data_path)

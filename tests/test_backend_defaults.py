@@ -5,9 +5,8 @@ device check's float32 rows use) gives the very same state and metrics."""
 import jax
 import numpy as np
 
-from jgppn.data import build_dataset
 from jgppn.models import PlannerConfig
-from jgppn.training import (
+from jgppn.train.training import (
     HParams,
     TrainConfig,
     check_hparams,
@@ -15,6 +14,7 @@ from jgppn.training import (
     prepare_data,
     run_epoch,
 )
+from jgppn.worlds.data import build_dataset
 
 
 def test_highest_precision_epoch_equals_the_default_on_cpu():

@@ -1,4 +1,4 @@
-"""experiments.bench_ab: the same-process A/B of two GPPN implementations."""
+"""experiments.bench.bench_ab: the same-process A/B of two GPPN implementations."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from experiments import bench_ab
+from experiments.bench import bench_ab
 
 TINY = ["--k", "2", "--l-h", "4", "--size", "5", "--batch", "2", "--micro", "1",
         "--rounds", "1"]

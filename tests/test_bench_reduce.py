@@ -1,4 +1,4 @@
-"""experiments.bench_reduce: its table, and its error for bad arguments (no timing asserted:
+"""experiments.bench.bench_reduce: its table, and its error for bad arguments (no timing asserted:
 benchmarks are commands that print numbers)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from experiments import bench_reduce
+from experiments.bench import bench_reduce
 
 
 def test_prints_three_positive_timings_per_shape(capsys):

@@ -1,4 +1,4 @@
-"""experiments.bench_train: its table, and its errors for bad arguments."""
+"""experiments.bench.bench_train: its table, and its errors for bad arguments."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from experiments import bench_train
+from experiments.bench import bench_train
 from tests.helpers import PLANNER_FLAG_ERRORS
 
 

@@ -1,12 +1,12 @@
-"""jgppn.checkpoint: a model that does not match a stored step is refused from the step's
+"""jgppn.io.checkpoint: a model that does not match a stored step is refused from the step's
 metadata, with the arrays that differ named, before any array is read."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn import checkpoint
-from jgppn.checkpoint import CheckpointError
+from jgppn.io import checkpoint
+from jgppn.io.checkpoint import CheckpointError
 
 STORED = {"w": jnp.arange(6.0).reshape(2, 3), "opt": (jnp.zeros(3, jnp.int32),)}
 

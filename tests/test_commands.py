@@ -1,4 +1,4 @@
-"""The ``jgppn`` command (jgppn.commands): its subcommands in-process, a tiny dataset build,
+"""The ``jgppn`` command (jgppn.cli.commands): its subcommands in-process, a tiny dataset build,
 training run, evaluation and sweep, and what an installed user's imports pull in."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from jgppn import commands
+from jgppn.cli import commands
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {"JAX_PLATFORMS": "cpu", "PATH": ""}
@@ -37,7 +37,7 @@ def test_help_lists_every_subcommand(capsys):
 def test_subcommand_help(capsys, name):
     assert _exit_code([name, "--help"]) == 0
     usage = capsys.readouterr().out
-    prog = "python -m jgppn.data" if name == "data" else f"jgppn {name}"
+    prog = "python -m jgppn.worlds.data" if name == "data" else f"jgppn {name}"
     assert usage.startswith(f"usage: {prog}"), usage[:200]
 
 
@@ -91,7 +91,7 @@ def test_data_train_evaluate_and_sweep_end_to_end(tmp_path, capsys):
 def test_experiments_wrappers_are_the_same_commands(capsys):
     """experiments.train / experiments.evaluate: the library's commands under their names."""
     from experiments import evaluate, train
-    from jgppn import evaluate as library
+    from jgppn.analysis import evaluate as library
 
     for module, name in ((train, "train"), (evaluate, "evaluate")):
         with pytest.raises(SystemExit) as exit_:
@@ -104,7 +104,7 @@ def test_experiments_wrappers_are_the_same_commands(capsys):
 def test_the_wheel_ships_jgppn_and_its_command_only():
     """Package discovery leaves the checkout's ``experiments`` out; ``jgppn`` is a script."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    assert project["project"]["scripts"] == {"jgppn": "jgppn.commands:main"}
+    assert project["project"]["scripts"] == {"jgppn": "jgppn.cli.commands:main"}
     include = project["tool"]["setuptools"]["packages"]["find"]["include"]
     assert include == ["jgppn", "jgppn.*"]
 
@@ -114,7 +114,7 @@ def _python(*args: str) -> subprocess.CompletedProcess:
                           timeout=300, env=ENV, cwd=ROOT)
 
 
-@pytest.mark.parametrize("module", ["jgppn", "jgppn.data", "jgppn.doom"])
+@pytest.mark.parametrize("module", ["jgppn", "jgppn.worlds.data", "jgppn.data", "jgppn.doom"])
 def test_python_dash_m_runs_without_a_runpy_warning(module):
     out = _python("-W", "error", "-m", module, "--help")
     assert out.returncode == 0, out.stderr
@@ -125,10 +125,12 @@ def test_low_layers_import_neither_orbax_nor_matplotlib():
     """A fresh interpreter: the maze, planning and data layers (and the command module
     itself) leave checkpointing, plotting and the training loop unimported."""
     code = ("import sys\n"
-            "import jgppn.mazes, jgppn.mechanisms, jgppn.planning, jgppn.metrics, jgppn.data\n"
-            "import jgppn.commands\n"
+            "import jgppn.worlds.mazes, jgppn.worlds.mechanisms, jgppn.worlds.planning\n"
+            "import jgppn.worlds.metrics, jgppn.worlds.data\n"
+            "import jgppn.cli.commands\n"
             "print([m for m in sys.modules if m.split('.')[0] in ('orbax', 'matplotlib', "
-            "'optax') or m in ('jgppn.training', 'jgppn.run', 'jgppn.checkpoint')])\n")
+            "'optax') or m in ('jgppn.train.training', 'jgppn.train.run', "
+            "'jgppn.io.checkpoint')])\n")
     out = _python("-c", code)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout

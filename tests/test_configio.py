@@ -1,4 +1,5 @@
-"""jgppn.configio (one serialiser with a format version) and the flags jgppn.cli generates."""
+"""jgppn.io.configio (one serialiser with a format version) and the flags jgppn.cli.cli
+generates."""
 
 from __future__ import annotations
 
@@ -9,14 +10,15 @@ import json
 import jax.numpy as jnp
 import pytest
 
-from jgppn import cli, configio
-from jgppn.configio import ConfigError, from_dict, from_record, to_dict, to_record
-from jgppn.doom import training as doom_training
+from jgppn.cli import cli
+from jgppn.doom import fit as doom_fit
 from jgppn.doom.model import DoomModelConfig, EncoderConfig
 from jgppn.doom.training import DoomTrainConfig
+from jgppn.io import configio
+from jgppn.io.configio import ConfigError, from_dict, from_record, to_dict, to_record
 from jgppn.models import PlannerConfig
-from jgppn.run import RunError, config_from_dict, config_to_dict
-from jgppn.training import HParams, TrainConfig
+from jgppn.train.run import RunError, config_from_dict, config_to_dict
+from jgppn.train.training import HParams, TrainConfig
 
 CONFIG = TrainConfig(planner=PlannerConfig(model="vin", mechanism="moore", k=7, f=5, l_h=12,
                                            l_q=6, gppn_gate="full", remat=-1, impl="conv",
@@ -85,7 +87,7 @@ def test_unknown_fields_are_one_error_naming_each_with_its_class():
     with pytest.raises(RunError, match=r"planner\.kk \(PlannerConfig\).*epoch \(TrainConfig\)"):
         config_from_dict(raw)
     with pytest.raises(RunError, match=r"model\.encoder\.size \(EncoderConfig\)"):
-        doom_training.config_from_dict({"model": {"encoder": {"size": 3}}})
+        doom_fit.config_from_dict({"model": {"encoder": {"size": 3}}})
     with pytest.raises(ConfigError, match=r"'lr \(HParams\)'"):
         from_dict(HParams, {"lr": 1.0})
 
@@ -115,8 +117,8 @@ def test_records_carry_the_format_first_and_old_ones_read_as_format_1():
     # on resume the stored entry is normalised before comparing: old and new records agree
     assert config_to_dict(config_from_dict(old)) == config_to_dict(CONFIG)
     doom_old = json_round_trip(dataclasses.asdict(DOOM))
-    assert doom_training.normalised_config_dict(doom_old) == doom_training.config_to_dict(DOOM)
-    assert doom_training.config_to_dict(DOOM)["format"] == 1
+    assert doom_fit.normalised_config_dict(doom_old) == doom_fit.config_to_dict(DOOM)
+    assert doom_fit.config_to_dict(DOOM)["format"] == 1
 
 
 def test_newer_or_bad_formats_are_refused():

@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from jgppn.data import (
+from jgppn.worlds.data import (
     DatasetError,
     build_dataset,
     load_dataset,
@@ -14,7 +14,7 @@ from jgppn.data import (
     save_dataset,
     split_statistics,
 )
-from jgppn.metrics import policy_metrics
+from jgppn.worlds.metrics import policy_metrics
 from tests.reference import bfs_distances
 
 

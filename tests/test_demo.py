@@ -7,9 +7,9 @@ import os
 import numpy as np
 
 from experiments import demo
-from jgppn.data import load_dataset
-from jgppn.metrics import policy_metrics
-from jgppn.planning import value_iteration_actions
+from jgppn.worlds.data import load_dataset
+from jgppn.worlds.metrics import policy_metrics
+from jgppn.worlds.planning import value_iteration_actions
 
 
 def test_demo_table_and_picture(tmp_path, capsys):

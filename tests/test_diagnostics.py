@@ -1,4 +1,4 @@
-"""jgppn.diagnostics against plain-Python rollouts, BFS and a hand-written Spearman."""
+"""jgppn.analysis.diagnostics against plain-Python rollouts, BFS and a hand-written Spearman."""
 
 import json
 
@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 import jgppn
-from jgppn.commands import main as jgppn_main
-from jgppn.diagnostics import (
+from jgppn.analysis.diagnostics import (
     band_names,
     check_edges,
     diagnose,
     distance_bands,
     value_rank_correlation,
 )
-from jgppn.mazes import generate_mazes_and_goals
+from jgppn.cli.commands import main as jgppn_main
+from jgppn.worlds.mazes import generate_mazes_and_goals
 from tests.reference import NUM_ACTIONS, bfs_distances, rollout_distance, step
 
 

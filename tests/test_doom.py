@@ -208,7 +208,7 @@ def test_black_wall_views(renderer, views5):
 
 
 def test_render_mazes_in_a_pinned_worker(renderer, views5):
-    from jgppn.doom.render import render_mazes
+    from jgppn.doom.render_pool import render_mazes
 
     mazes = np.stack([MAZE6[:5, :5] | MAZE5, MAZE5])
     out = render_mazes(mazes, image_size=32, workers=1, chunk_size=1)

@@ -1,7 +1,7 @@
 """The 3D model (encoder, design head, planner), its training and the Table 8 experiment.
 
 Synthetic first-person "views" made with numpy stand in for ViZDoom renders, so only the
-smoke run of ``experiments.doom3d`` needs vizdoom.
+smoke run of ``experiments.paper.doom3d`` needs vizdoom.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn.data import build_dataset
 from jgppn.doom.dataset import FORMAT, MANIFEST, MAZES_FILE, shard_name
+from jgppn.doom.fit import config_from_dict, config_to_dict, fit_doom
 from jgppn.doom.model import (
     DoomModelConfig,
     EncoderConfig,
@@ -34,19 +34,17 @@ from jgppn.doom.training import (
     METRICS,
     DoomData,
     DoomTrainConfig,
-    config_from_dict,
-    config_to_dict,
     doom_split,
-    fit_doom,
     forward,
     jit_init_state,
     jit_train_steps,
     make_train,
     per_maze_metrics,
 )
-from jgppn.metrics import actions_from_logits, policy_metrics
 from jgppn.models import PlannerConfig, count_params, make_planner
-from jgppn.training import HParams, check_hparams
+from jgppn.train.training import HParams, check_hparams
+from jgppn.worlds.data import build_dataset
+from jgppn.worlds.metrics import actions_from_logits, policy_metrics
 from tests.helpers import Killed, kill_after
 
 FRONT = ((-1, 0), (0, 1), (0, -1), (1, 0))  # view directions N, E, W, S as (dy, dx)
@@ -275,7 +273,7 @@ def test_training_on_synthetic_views_learns_and_resumes(news_dataset, tmp_path):
 
 
 def test_per_maze_metrics_are_the_2d_policy_metrics(news_dataset):
-    """%Opt, %Suc and SPL of the 3D evaluator are jgppn.metrics' (tested against rollouts)
+    """%Opt, %Suc and SPL of the 3D evaluator are jgppn.worlds.metrics' (tested against rollouts)
     of the greedy policy of the same logits."""
     split = news_dataset.valid
     batch = doom_split("news", synthetic_views(split.mazes, 16), split.mazes,
@@ -344,7 +342,7 @@ def test_pure_train_matches_driver_and_streaming_runs(news_dataset, tmp_path):
 
 def test_smoke_preset_runs_end_to_end(tmp_path, monkeypatch):
     pytest.importorskip("vizdoom", reason="rendering the 3D dataset needs vizdoom")
-    from experiments import doom3d
+    from experiments.paper import doom3d
 
     monkeypatch.chdir(tmp_path)  # ViZDoom writes _vizdoom.ini into the working directory
     assert doom3d.main(["--preset", "smoke", "--models", "vin", "--out", "res",
@@ -392,7 +390,7 @@ def test_smoke_preset_runs_end_to_end(tmp_path, monkeypatch):
 
 
 def test_epochs_override_names_its_own_preset_and_rejects_bad_values(capsys):
-    from experiments import doom3d
+    from experiments.paper import doom3d
 
     cpu = doom3d.PRESETS["cpu"]
     longer = doom3d.with_epochs(cpu, 80)
@@ -407,7 +405,7 @@ def test_epochs_override_names_its_own_preset_and_rejects_bad_values(capsys):
 
 
 def test_paper_f_choices():
-    from experiments import doom3d
+    from experiments.paper import doom3d
 
     chosen = {(m, k): doom3d.best_f(m, k) for m in doom3d.MODELS for k in doom3d.MECHANISMS}
     assert chosen == {("vin", "news"): 5, ("vin", "moore"): 5, ("vin", "diffdrive"): 3,

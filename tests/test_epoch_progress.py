@@ -14,22 +14,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn import progress as progress_lib
-from jgppn import run as run_lib
-from jgppn import sweep as sweep_lib
-from jgppn.doom.training import (
-    doom_split,
-    fit_doom,
-    jit_train_epoch,
-    stream_epoch,
-)
+from jgppn.doom.fit import fit_doom, stream_epoch
+from jgppn.doom.training import doom_split, jit_train_epoch
 from jgppn.doom.training import jit_init_state as doom_init_state
+from jgppn.io import progress as progress_lib
+from jgppn.io.progress import BatchProgress, PlainBar, report_every, report_points
 from jgppn.models import PlannerConfig
-from jgppn.progress import BatchProgress, PlainBar, report_every, report_points
-from jgppn.run import fit
-from jgppn.sweep import run_sweep
-from jgppn.sweep_spec import SweepSpec
-from jgppn.training import (
+from jgppn.sweeps import sweep as sweep_lib
+from jgppn.sweeps.sweep import run_sweep
+from jgppn.sweeps.sweep_spec import SweepSpec
+from jgppn.train import run as run_lib
+from jgppn.train.run import fit
+from jgppn.train.training import (
     HParams,
     TrainConfig,
     check_hparams,
@@ -269,7 +265,7 @@ def test_sweep_driver_with_progress_equals_quiet(dataset, tmp_path, monkeypatch,
 
 @pytest.fixture(scope="module")
 def doom_dataset():
-    from jgppn.data import build_dataset
+    from jgppn.worlds.data import build_dataset
 
     return build_dataset(0, "news", 7, 32, 16, 8, progress=False)
 
@@ -399,9 +395,9 @@ def test_sink_is_hashable_and_stable():
 
 
 def test_bench_train_progress_rows(capsys, monkeypatch):
-    """``experiments.bench_train --progress``: the row's epoch calls the sink (2 batches per
+    """``experiments.bench.bench_train --progress``: the row's epoch calls the sink (2 batches per
     epoch, a warm-up epoch and one timed) and is labelled so."""
-    from experiments import bench_train
+    from experiments.bench import bench_train
 
     calls = []
 

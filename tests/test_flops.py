@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from jgppn.flops import matmul_flops
+from jgppn.analysis.flops import matmul_flops
 from jgppn.models import PlannerConfig, make_planner
 
 

@@ -1,15 +1,15 @@
-"""experiments.generalise: a trained planner on larger fresh mazes, K fixed and scaled."""
+"""experiments.studies.generalise: a trained planner on larger fresh mazes, K fixed and scaled."""
 
 import json
 import shutil
 
 import pytest
 
-from experiments import generalise
-from jgppn.data import build_dataset
+from experiments.studies import generalise
 from jgppn.models import PlannerConfig
-from jgppn.run import fit
-from jgppn.training import TrainConfig
+from jgppn.train.run import fit
+from jgppn.train.training import TrainConfig
+from jgppn.worlds.data import build_dataset
 
 
 def test_cells_fixed_and_scaled():

@@ -2,8 +2,8 @@
 
 The fixtures in tests/fixtures/legacy/ were written by the commit named in its README.md
 (by make_legacy_fixtures.py there): 2D runs (finished; stopped after epoch 1 of 2), a sweep
-as jgppn.reproduce caches it (finished) and one killed in its second group, 3D runs
-(finished; killed after epoch 1 of 2) and experiments.generalise's cached cells. Each test
+as jgppn.analysis.reproduce caches it (finished) and one killed in its second group, 3D runs
+(finished; killed after epoch 1 of 2) and experiments.studies.generalise's cached cells. Each test
 copies them to a temporary directory first (their records hold paths relative to it) and
 checks today's code against the numbers those files hold: a resumed run ends where the
 finished one of the same settings ended, finished work is read back, not redone.
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from jgppn.data import load_dataset
-from jgppn.fileio import read_json, read_jsonl
+from jgppn.io.fileio import read_json, read_jsonl
+from jgppn.worlds.data import load_dataset
 
 LEGACY = Path(__file__).parent / "fixtures" / "legacy"
 DATA_FILE = "data/news_7x7_16_8_8_seed0.npz"
@@ -85,8 +85,8 @@ def with_later_fields(config_record: dict, *path: str) -> dict:
 
 def test_2d_records_read_as_format_1():
     from jgppn.models import PlannerConfig
-    from jgppn.run import config_from_dict, config_to_dict, load_run
-    from jgppn.training import HParams, TrainConfig
+    from jgppn.train.run import config_from_dict, config_to_dict, load_run
+    from jgppn.train.training import HParams, TrainConfig
 
     record, config = load_run(LEGACY / "run2d_done")
     assert "format" not in record["config"]  # written before the format entry existed
@@ -98,9 +98,9 @@ def test_2d_records_read_as_format_1():
 
 
 def test_2d_finished_run_restores_its_best_parameters():
-    from experiments.generalise import fingerprint
-    from jgppn.run import load_run, restore_best_params
-    from jgppn.training import split_arrays
+    from experiments.studies.generalise import fingerprint
+    from jgppn.train.run import load_run, restore_best_params
+    from jgppn.train.training import split_arrays
 
     record, config = load_run(LEGACY / "run2d_done")
     dataset = load_dataset(LEGACY / DATA_FILE, mechanism="news", size=7)
@@ -113,8 +113,8 @@ def test_2d_finished_run_restores_its_best_parameters():
 
 
 def test_2d_stopped_run_resumes_to_the_finished_run(legacy):
-    from jgppn.run import RunError, fit, load_run
-    from jgppn.training import HParams
+    from jgppn.train.run import RunError, fit, load_run
+    from jgppn.train.training import HParams
 
     record, config = load_run("run2d_stopped")
     dataset = load_dataset(record["data"], mechanism="news", size=7)
@@ -140,9 +140,9 @@ def test_2d_stopped_run_resumes_to_the_finished_run(legacy):
 
 
 def test_cached_sweep_is_read_back_by_reproduce_without_training(legacy, monkeypatch):
-    from jgppn import sweep
-    from jgppn.reproduce import Plan, run_plan, spec_key
-    from jgppn.sweep_spec import SweepSpec
+    from jgppn.analysis.reproduce import Plan, run_plan, spec_key
+    from jgppn.sweeps import sweep
+    from jgppn.sweeps.sweep_spec import SweepSpec
 
     cached = Path("sweeps", "cpu", SPEC_KEY)
     spec = SweepSpec.from_dict(read_json(cached / "spec.json"))
@@ -160,8 +160,8 @@ def test_cached_sweep_is_read_back_by_reproduce_without_training(legacy, monkeyp
 
 
 def test_killed_sweep_resumes_its_group_and_skips_the_finished_one(legacy):
-    from jgppn.sweep import SweepError, run_sweep
-    from jgppn.sweep_spec import SweepSpec
+    from jgppn.sweeps.sweep import SweepError, run_sweep
+    from jgppn.sweeps.sweep_spec import SweepSpec
 
     spec = SweepSpec.from_dict(read_json("sweep_killed/spec.json"))
     assert [g.name for g in spec.groups()] == [VIN, GPPN]
@@ -195,8 +195,9 @@ def doom_data(legacy) -> str:
 
 
 def test_3d_records_read_as_format_1():
+    from jgppn.doom.fit import config_from_dict, normalised_config_dict
     from jgppn.doom.model import DoomModelConfig, EncoderConfig
-    from jgppn.doom.training import DoomTrainConfig, config_from_dict, normalised_config_dict
+    from jgppn.doom.training import DoomTrainConfig
     from jgppn.models import PlannerConfig
 
     record = read_json(LEGACY / "run3d_done" / "config.json")
@@ -211,8 +212,9 @@ def test_3d_records_read_as_format_1():
 
 
 def test_3d_killed_run_resumes_to_the_finished_run(legacy):
-    from jgppn.doom.training import METRICS, config_from_dict, fit_doom
-    from jgppn.training import HParams
+    from jgppn.doom.fit import config_from_dict, fit_doom
+    from jgppn.doom.training import METRICS
+    from jgppn.train.training import HParams
 
     record = read_json("run3d_killed/config.json")
     config = config_from_dict(record["config"])
@@ -236,7 +238,7 @@ def test_3d_killed_run_resumes_to_the_finished_run(legacy):
 
 
 def test_generalise_reads_its_cached_cells_back(legacy, monkeypatch, capsys):
-    from experiments import generalise
+    from experiments.studies import generalise
 
     stored = read_json("generalise/generalisation.json")["rows"]
     assert [(r["size"], r["mode"], r["k"]) for r in stored] == [

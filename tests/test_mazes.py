@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jgppn
-from jgppn.mazes import generate_mazes_and_goals, perfect_maze
+from jgppn.worlds.mazes import generate_mazes_and_goals, perfect_maze
 from tests.reference import room_graph_is_spanning_tree
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jgppn
-from jgppn.mazes import generate_mazes_and_goals
+from jgppn.worlds.mazes import generate_mazes_and_goals
 from tests.reference import NUM_ACTIONS, rollout_distance, rollout_metrics, rollout_spl
 
 

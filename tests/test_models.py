@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn.mechanisms import get_mechanism
 from jgppn.models import GPPN, VIN, HyperVIN, PlannerConfig, count_params, make_planner
 from jgppn.models.common import conv2d_lax, conv2d_pair
+from jgppn.worlds.mechanisms import get_mechanism
 
 MECHANISMS = ("news", "moore", "diffdrive")
 MODELS = ("vin", "gppn", "hypervin")

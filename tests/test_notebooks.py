@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jgppn import generate_mazes, make_planner
-from jgppn.notebook import (
+from jgppn.analysis.notebook import (
     ENV_VAR,
     SCALES,
     goal_influence,
@@ -123,7 +123,7 @@ def test_notebook_is_committed_without_outputs(name):
 
 def test_longest_path_maze_picks_the_farthest_goal():
     from jgppn import optimal_distances
-    from jgppn.notebook import longest_path_maze
+    from jgppn.analysis.notebook import longest_path_maze
 
     mazes, goal_maps = generate_mazes(jax.random.key(6), 6, 9, "news")
     i = longest_path_maze("news", mazes, goal_maps)

@@ -9,8 +9,8 @@ import pytest
 
 from experiments import paper_cells as pc
 from experiments import report
-from jgppn import reproduce as rp
-from jgppn.training import HParams
+from jgppn.analysis import reproduce as rp
+from jgppn.train.training import HParams
 
 
 def test_cells_run_at_the_papers_settings():
@@ -270,7 +270,7 @@ def test_list_marks_finished_cells(tmp_path, capsys, argv):
 def test_authors_dataset_missing_says_how_to_make_it(tmp_path, capsys):
     assert pc.main(["--cells", "vin-news-k20-f5-authorsdata", "--data-dir", str(tmp_path),
                     "--runs-dir", str(tmp_path / "runs"), "--results", str(tmp_path)]) == 2
-    assert "python -m experiments.authors_dataset --repo" in capsys.readouterr().err
+    assert "python -m experiments.studies.authors_dataset --repo" in capsys.readouterr().err
 
 
 FAKE_GENERATOR = '''
@@ -298,7 +298,7 @@ def test_authors_generator_runs_seeded_from_their_checkout(tmp_path):
 
     import numpy as np
 
-    from experiments import authors_dataset
+    from experiments.studies import authors_dataset
 
     repo = _fake_checkout(tmp_path / "theirs", FAKE_GENERATOR)
     before = (list(sys.argv), list(sys.path), os.getcwd())
@@ -321,7 +321,7 @@ def test_authors_generator_runs_seeded_from_their_checkout(tmp_path):
 
 
 def test_authors_generator_errors_name_what_is_missing(tmp_path, capsys):
-    from experiments import authors_dataset
+    from experiments.studies import authors_dataset
 
     assert authors_dataset.main(["--repo", str(tmp_path)]) == 2
     assert "generate_dataset.py not found" in capsys.readouterr().err

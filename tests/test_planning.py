@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jgppn
-from jgppn.mazes import generate_mazes_and_goals
+from jgppn.worlds.mazes import generate_mazes_and_goals
 from tests.reference import NUM_ACTIONS, bfs_distances, step
 
 CASES = [(mech, size) for mech in ("news", "moore", "diffdrive") for size in (7, 8)]

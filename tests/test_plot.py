@@ -6,7 +6,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from jgppn import generate_mazes, optimal_actions, optimal_distances, plot
+from jgppn import generate_mazes, optimal_actions, optimal_distances
+from jgppn.analysis import plot
 
 matplotlib.use("Agg")  # headless, whatever the environment says
 

@@ -9,11 +9,11 @@ import jax
 import numpy as np
 import pytest
 
-from jgppn import pretrained_models as pt
-from jgppn.data import build_dataset
 from jgppn.models import PlannerConfig, make_planner
-from jgppn.run import fit
-from jgppn.training import TrainConfig
+from jgppn.train.run import fit
+from jgppn.train.training import TrainConfig
+from jgppn.weights import pretrained_models as pt
+from jgppn.worlds.data import build_dataset
 
 
 @pytest.mark.parametrize("name", pt.pretrained_names())
@@ -48,7 +48,7 @@ def test_loading_needs_no_training_code():
     name = pt.pretrained_names()[0]
     code = ("import sys, jgppn\n"
             f"c, params = jgppn.pretrained({name!r})\n"
-            "bad = [m for m in ('jgppn.training', 'jgppn.run', 'orbax', 'optax') "
+            "bad = [m for m in ('jgppn.train.training', 'jgppn.train.run', 'orbax', 'optax') "
             "if m in sys.modules]\n"
             "print(bad)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -95,7 +95,7 @@ def test_a_damaged_file_is_named(tmp_path):
 
 def test_evaluate_cli_on_a_shipped_planner(tmp_path, capsys):
     from experiments import evaluate
-    from jgppn.data import save_dataset
+    from jgppn.worlds.data import save_dataset
 
     name = pt.pretrained_names()[0]
     config, params = pt.pretrained(name)

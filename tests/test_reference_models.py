@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn.cli import add_training_flags, configs_from_args
+from jgppn.cli.cli import add_training_flags, configs_from_args
 from jgppn.models import (
     GPPN,
     VIN,
@@ -224,8 +224,8 @@ def test_cli_impl_flag():
 
 
 def test_old_config_without_impl_loads_with_the_default():
-    from jgppn.run import config_from_dict, config_to_dict
-    from jgppn.training import TrainConfig
+    from jgppn.train.run import config_from_dict, config_to_dict
+    from jgppn.train.training import TrainConfig
 
     stored = config_to_dict(TrainConfig(planner=PlannerConfig(model="vin", k=4)))
     del stored["planner"]["impl"]
@@ -236,7 +236,7 @@ def test_old_config_without_impl_loads_with_the_default():
 def test_impl_leaves_cached_spec_keys_unchanged():
     """The field is a PlannerConfig one, not a sweep-spec key: the cpu preset's Table 1 specs
     still hash to the keys of the cells cached in results_cpu/ (read from its result.json)."""
-    from jgppn import reproduce as rp
+    from jgppn.analysis import reproduce as rp
 
     path = os.path.join(os.path.dirname(__file__), os.pardir, "results_cpu", "2d-varying-f",
                         "cpu", "result.json")

@@ -13,12 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jgppn import reproduce as rp
-from jgppn.cli import add_training_flags, configs_from_args
+from jgppn.analysis import reproduce as rp
+from jgppn.cli.cli import add_training_flags, configs_from_args
 from jgppn.models import GPPN, VIN, PlannerConfig, make_planner
 from jgppn.models.remat import checkpointed_steps, segment_length
-from jgppn.run import config_from_dict, config_to_dict
-from jgppn.training import TrainConfig
+from jgppn.train.run import config_from_dict, config_to_dict
+from jgppn.train.training import TrainConfig
 from tests.test_models import FAST_COMPILE, init, inputs, linear_loss_grads
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

@@ -1,4 +1,5 @@
-"""experiments.<table> end to end at the smoke preset, and the pure helpers of jgppn.reproduce."""
+"""experiments.paper.<table> end to end at the smoke preset, and the pure helpers of
+jgppn.analysis.reproduce."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import re
 
 import pytest
 
-from experiments.run_all import STEPS
-from jgppn import reproduce as rp
+from experiments.paper.tables import STEPS
+from jgppn.analysis import reproduce as rp
 
 # one xdist worker for the whole file (the Makefile's --dist loadgroup): the smoke fixture
 # below runs every experiment, which two workers would otherwise each run again
@@ -25,7 +26,7 @@ FIGURES = {"2d-varying-maze-size": ["curves.png"], "2d-varying-train-size": ["cu
 def _main(module: str):
     import importlib
 
-    return importlib.import_module(f"experiments.{module}").main
+    return importlib.import_module(f"experiments.paper.{module}").main
 
 
 @pytest.fixture(scope="module")
@@ -118,8 +119,8 @@ def test_report_gathers_everything(smoke):
 
 
 def test_bad_input_is_one_clear_error(capsys, tmp_path):
-    from experiments import report, run_all, varying_k
-
+    from experiments import report, run_all
+    from experiments.paper import varying_k
     assert varying_k.main(["--preset", "huge", "--out", str(tmp_path)]) == 2
     assert "unknown preset 'huge'" in capsys.readouterr().err
     assert run_all.main(["--preset", "smoke", "--only", "table-99"]) == 2
@@ -132,8 +133,8 @@ def test_bad_input_is_one_clear_error(capsys, tmp_path):
 
 def test_report_lists_an_epochs_variant_with_its_preset(tmp_path):
     """doom3d --epochs N writes preset <name>-e<N>: `--presets cpu` reports it after cpu."""
-    from experiments import doom3d, report
-
+    from experiments import report
+    from experiments.paper import doom3d
     cpu = doom3d.PRESETS["cpu"]
     for preset in (doom3d.with_epochs(cpu, 100), cpu, doom3d.with_epochs(cpu, 80)):
         doom3d.write_report_files(preset, [], str(tmp_path))
@@ -227,7 +228,7 @@ def test_long_presets_plan_valid_specs(preset):
     import importlib
 
     tables = rp.load_paper_tables()
-    plans = {name: importlib.import_module(f"experiments.{module}").EXPERIMENT.plan(
+    plans = {name: importlib.import_module(f"experiments.paper.{module}").EXPERIMENT.plan(
         preset, tables) for name, module in MODULES if name != "variance"}
     runs = {name: sum(s.num_runs() for s in plan.specs) for name, plan in plans.items()}
     for name, plan in plans.items():
@@ -244,14 +245,14 @@ def test_long_presets_plan_valid_specs(preset):
         assert best[("news", "vin")] == (20, 5)
     else:
         assert runs["2d-varying-k-f"] == 18 and runs["lr"] == 8 and runs["hypervin"] == 9
-    from experiments import variance
+    from experiments.paper import variance
 
     assert variance.NOTES[preset].startswith(f"{preset} preset")
 
 
 def test_run_all_runs_the_3d_table_with_its_own_directories(monkeypatch, tmp_path, capsys):
-    from experiments import doom3d, run_all
-
+    from experiments import run_all
+    from experiments.paper import doom3d
     seen = []
 
     def fake_run(preset, out, data_root, progress, results_root):
@@ -272,8 +273,8 @@ def test_run_all_runs_the_3d_table_with_its_own_directories(monkeypatch, tmp_pat
 
 def test_run_all_calls_each_table_with_keywords_not_argv(monkeypatch, tmp_path, capsys):
     """The 2D tables get the preset, directories and chunk; --seeds-beyond reruns Table 5."""
-    from experiments import run_all, variance
-
+    from experiments import run_all
+    from experiments.paper import variance
     calls = []
     monkeypatch.setattr(run_all, "run_table", lambda *a: calls.append(("table", a)) or 0)
     monkeypatch.setattr(variance, "run", lambda *a, **k: calls.append(("variance", a, k)) or 0)

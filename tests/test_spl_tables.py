@@ -7,10 +7,10 @@ import os
 import numpy as np
 import pytest
 
-from experiments import hypervin as hypervin_table
-from experiments import varying_f
-from jgppn import reproduce as rp
-from jgppn.fileio import read_json
+from experiments.paper import hypervin as hypervin_table
+from experiments.paper import varying_f
+from jgppn.analysis import reproduce as rp
+from jgppn.io.fileio import read_json
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -12,13 +12,13 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import seed_sensitivity as seed_cli
 from experiments import sweep as sweep_cli
-from jgppn import sweep as sweep_lib
-from jgppn.data import save_dataset
-from jgppn.sweep import SweepError, run_sweep, summarize, sweep_train
-from jgppn.sweep_spec import SweepSpec, SweepSpecError
-from jgppn.training import HParams, make_train
+from experiments.paper import seed_sensitivity as seed_cli
+from jgppn.sweeps import sweep as sweep_lib
+from jgppn.sweeps.sweep import SweepError, run_sweep, summarize, sweep_train
+from jgppn.sweeps.sweep_spec import SweepSpec, SweepSpecError
+from jgppn.train.training import HParams, make_train
+from jgppn.worlds.data import save_dataset
 from tests.helpers import Killed, kill_after
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -7,16 +7,16 @@ import re
 
 import pytest
 
-from experiments import seed_sensitivity as seed_cli
 from experiments import sweep as sweep_cli
-from jgppn import reproduce as rp
-from jgppn import sweep as sweep_lib
-from jgppn import sweep_spec
-from jgppn.fileio import write_json
+from experiments.paper import seed_sensitivity as seed_cli
+from jgppn.analysis import reproduce as rp
+from jgppn.io.fileio import write_json
 from jgppn.models import PlannerConfig
-from jgppn.run import config_from_dict
-from jgppn.sweep_spec import DataSpec, SweepSpec, SweepSpecError
-from jgppn.training import HParams, TrainConfig
+from jgppn.sweeps import sweep as sweep_lib
+from jgppn.sweeps import sweep_spec
+from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec, SweepSpecError
+from jgppn.train.run import config_from_dict
+from jgppn.train.training import HParams, TrainConfig
 
 LEGACY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fixtures", "legacy_specs")
 NAMES = ("default", "per_model", "static")

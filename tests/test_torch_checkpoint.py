@@ -1,4 +1,5 @@
-"""jgppn.torch_checkpoint: the authors' PyTorch state_dicts as jgppn parameters, and back.
+"""jgppn.weights.torch_checkpoint: the authors' PyTorch state_dicts as jgppn parameters,
+and back.
 
 The fixtures ``tests/fixtures/authors_{vin,gppn}_{news,diffdrive}.npz`` were made once by
 running the authors' own VIN / GPPN modules (github.com/lileee/gated-path-planning-networks,
@@ -26,9 +27,8 @@ import numpy as np
 import pytest
 
 from experiments import evaluate
-from jgppn.data import build_dataset, save_dataset
 from jgppn.models import PlannerConfig, make_planner
-from jgppn.torch_checkpoint import (
+from jgppn.weights.torch_checkpoint import (
     StateDictError,
     load_params,
     params_from_state_dict,
@@ -36,6 +36,7 @@ from jgppn.torch_checkpoint import (
     state_dict_from_params,
     write_state_dict,
 )
+from jgppn.worlds.data import build_dataset, save_dataset
 from tests.reference import rollout_metrics
 
 FIXTURE_DIR = os.path.join(os.path.dirname(__file__), "fixtures")

@@ -9,12 +9,10 @@ import pytest
 
 from experiments import evaluate as evaluate_cli
 from experiments import train as train_cli
-from jgppn.checkpoint import CheckpointError
-from jgppn.data import save_dataset
-from jgppn.metrics import actions_from_logits
+from jgppn.io.checkpoint import CheckpointError
 from jgppn.models import PlannerConfig, make_planner
-from jgppn.run import RunError, fit, restore_best_params
-from jgppn.training import (
+from jgppn.train.run import RunError, fit, restore_best_params
+from jgppn.train.training import (
     HParams,
     TrainConfig,
     check_hparams,
@@ -27,6 +25,8 @@ from jgppn.training import (
     micro_batch_size,
     split_arrays,
 )
+from jgppn.worlds.data import save_dataset
+from jgppn.worlds.metrics import actions_from_logits
 from tests.helpers import PLANNER_FLAG_ERRORS, Killed, kill_after
 from tests.reference import rollout_spl
 
@@ -196,8 +196,8 @@ def test_cli_train_evaluate_and_errors(dataset, tmp_path, capsys):
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # orbax's own
 def test_missing_and_corrupt_checkpoints(dataset, tmp_path, capsys):
-    from jgppn.run import load_run, restore_best_params
-    from jgppn.training import split_arrays
+    from jgppn.train.run import load_run, restore_best_params
+    from jgppn.train.training import split_arrays
 
     fit(CONFIG, dataset, 0, tmp_path / "r", HParams(learning_rate=3e-3), progress=False)
     record, config = load_run(tmp_path / "r")

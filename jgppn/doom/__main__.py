@@ -38,7 +38,7 @@ def _info(args) -> int:
 
 
 def main(argv=None) -> int:
-    from jgppn.data import add_build_flags
+    from jgppn.worlds.data import add_build_flags
 
     parser = argparse.ArgumentParser(prog="python -m jgppn.doom",
                                      description="3D ViZDoom maze datasets")

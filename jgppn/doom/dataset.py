@@ -2,7 +2,7 @@
 
 A dataset directory holds
 
-- ``mazes.npz``: the 2D dataset (``jgppn.data`` layout: mazes, goals, optimal actions of the
+- ``mazes.npz``: the 2D dataset (``jgppn.worlds.data`` layout: mazes, goals, optimal actions of the
   train / valid / test splits), written first;
 - ``{split}-{k:05d}.npz``: shard ``k`` of a split, ``np.savez_compressed`` with
   ``images`` uint8 [n, 4, S, S, 3, H, W] (see ``jgppn.doom.render``), ``mazes`` uint8
@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from .render import RenderPool
+from .render_pool import RenderPool
 from .wad import WALL_TEXTURES, atomic_file
 
 FORMAT = "jgppn-doom-v1"
@@ -50,12 +50,12 @@ def _read_json(path: str):
 # ---------------------------------------------------------------------------- 2D mazes
 
 def _make_split_mazes(seed: int, mechanism: str, size: int, counts: dict[str, int]):
-    """The 2D splits as a ``jgppn.data.Dataset`` (mazes, goal maps, optimal actions).
+    """The 2D splits as a ``jgppn.worlds.data.Dataset`` (mazes, goal maps, optimal actions).
 
-    A thin wrapper of ``jgppn.data.build_dataset`` (splits without duplicates, optimal-action
+    A thin wrapper of ``jgppn.worlds.data.build_dataset`` (splits without duplicates, optimal-action
     labels with random tie-breaking), the single place to change the maze source.
     """
-    from jgppn.data import build_dataset
+    from jgppn.worlds.data import build_dataset
 
     dataset = build_dataset(seed, mechanism, size, counts["train"], counts["valid"],
                             counts["test"], progress=False)
@@ -64,7 +64,7 @@ def _make_split_mazes(seed: int, mechanism: str, size: int, counts: dict[str, in
 
 def _load_or_make_mazes(directory: str, config: dict):
     """The 2D dataset of a build: read ``mazes.npz`` if present, else make and write it."""
-    from jgppn.data import load_dataset, save_dataset
+    from jgppn.worlds.data import load_dataset, save_dataset
 
     path = os.path.join(directory, MAZES_FILE)
     counts = {split: config["num"][split] for split in SPLITS}
@@ -158,7 +158,7 @@ def build_doom_dataset(
     ``textures``: "fixed" (STARTAN2) or "random" (a wall texture per maze from
     ``WALL_TEXTURES``). Other arguments: see ``jgppn.doom.render``.
     """
-    from jgppn.progress import bar as progress_bar
+    from jgppn.io.progress import bar as progress_bar
 
     if textures not in ("fixed", "random"):
         raise ValueError(f"textures must be 'fixed' or 'random', not {textures!r}")

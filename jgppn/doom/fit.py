@@ -1,6 +1,6 @@
 """The 3D run on disk: :func:`fit_doom` over a ``jgppn.doom`` dataset directory, held on the
 device or streamed from its shards (:func:`stream_epoch`), on the shared driver
-:func:`jgppn.run.run_epochs` (history.jsonl, orbax checkpoints, resume, summary.json); the
+:func:`jgppn.train.run.run_epochs` (history.jsonl, orbax checkpoints, resume, summary.json); the
 run record's config (:func:`config_to_dict`, :func:`config_from_dict`)."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jgppn import configio
-from jgppn.engine import HParams, TrainState, check_hparams
-from jgppn.fileio import write_json
-from jgppn.run import RunError, open_run_dir, progress_summary, run_epochs
+from jgppn.io import configio
+from jgppn.io.fileio import write_json
+from jgppn.train.engine import HParams, TrainState, check_hparams
+from jgppn.train.run import RunError, open_run_dir, progress_summary, run_epochs
 
 from .splits import DoomSplit, doom_split, empty_arrays, load_doom_data
 from .stream import prefetch, stream_blocks
@@ -38,7 +38,7 @@ from .training import (
 
 def config_to_dict(config: DoomTrainConfig) -> dict:
     """JSON-ready dict (tuples become lists) with its format version
-    (:func:`jgppn.configio.to_record`)."""
+    (:func:`jgppn.io.configio.to_record`)."""
     return configio.to_record(config)
 
 
@@ -110,7 +110,7 @@ def fit_doom(config: DoomTrainConfig, data_dir, seed: int, run_dir,
     """Train ``config`` on the 3D dataset in ``data_dir`` into ``run_dir``; the summary.
 
     ``run_dir`` gets config.json, history.jsonl (one row per epoch), checkpoints/ (orbax, the
-    last two epochs) and summary.json (:func:`jgppn.run.run_epochs`). ``resume=True``
+    last two epochs) and summary.json (:func:`jgppn.train.run.run_epochs`). ``resume=True``
     continues the last checkpoint of the same settings; without it an existing run is
     refused. ``stream_mazes`` (a multiple of the batch size): read the data from disk in
     blocks of that many mazes instead of holding it on the device. ``on_epoch(epoch, row)``

@@ -24,8 +24,8 @@ the maps have no things but the player and no animated textures, and every view 
 rest after exact turns by multiples of 90° (checked against the ANGLE game variable), so the
 images depend only on the maze, not on the order the views are visited in.
 
-Parallel rendering (:class:`RenderPool`, :func:`render_mazes`) lives in
-:mod:`jgppn.doom.render_pool`; its names import from here too.
+Parallel rendering (``RenderPool``, ``render_mazes``) lives in :mod:`jgppn.doom.render_pool`,
+which builds on this module.
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .render_pool import RenderPool, available_cores, render_mazes  # noqa: F401  (re-exported)
 from .wad import DEFAULT_CELL_SIZE, MapStyle, cell_center, map_name, maze_to_udmf, write_wad
 
 ORIENTATION_ANGLES = (90.0, 0.0, 180.0, 270.0)

@@ -3,7 +3,7 @@
 Each worker holds one :class:`~jgppn.doom.render.DoomRenderer` and renders chunks of mazes;
 :class:`RenderPool` hands them out and gathers the images in order, and
 :func:`render_mazes` renders mazes with a pool made for the call (or in this process). The
-names import from :mod:`jgppn.doom.render` too.
+pool sits above :mod:`jgppn.doom.render`, which does not import it.
 """
 
 from __future__ import annotations

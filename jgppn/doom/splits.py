@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jgppn.mechanisms import get_mechanism
-from jgppn.planning import optimal_distances_unchecked
+from jgppn.worlds.mechanisms import get_mechanism
+from jgppn.worlds.planning import optimal_distances_unchecked
 
 
 class DoomSplit(NamedTuple):

@@ -1,7 +1,7 @@
 """Reading a 3D dataset's shards from disk in blocks, for epochs too large for the device.
 
 The paper's 10k mazes of 15×15 at 64×64 are 110 GB of uint8 images; ``fit_doom(...,
-stream_mazes=M)`` (:mod:`jgppn.doom.training`) runs each epoch as blocks of ``M`` mazes read
+stream_mazes=M)`` (:mod:`jgppn.doom.fit`) runs each epoch as blocks of ``M`` mazes read
 by :func:`stream_blocks`, one block ahead in a thread (:func:`prefetch`). Pure numpy.
 """
 

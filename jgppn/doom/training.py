@@ -1,7 +1,7 @@
 """Training the 3D model (encoder + design head + planner): the 3D task of the engine.
 
-The loop, evaluation and selection are :mod:`jgppn.engine`'s, the disk driver
-:func:`jgppn.run.run_epochs`; what is 3D is here (:class:`DoomTask`):
+The loop, evaluation and selection are :mod:`jgppn.train.engine`'s, the disk driver
+:func:`jgppn.train.run.run_epochs`; what is 3D is here (:class:`DoomTask`):
 
 - the loss: ``policy cross-entropy + design_weight · design BCE`` (default weight 1, i.e. 1:1;
   the paper gives no weighting). The policy term is the 2D one (mean over all B·O·S·S states,
@@ -17,8 +17,8 @@ The loop, evaluation and selection are :mod:`jgppn.engine`'s, the disk driver
 ``config.epochs`` epochs, best-by-validation %Opt selection (never by test), then the selected
 model on all three splits. :func:`jgppn.doom.fit.fit_doom` is the per-epoch driver on disk
 (history.jsonl, orbax checkpoints, resume, summary.json) over a ``jgppn.doom`` dataset
-directory; its epoch is :func:`jgppn.engine.train_epoch` compiled, a validation pass over one
-compiled eval batch (:func:`jgppn.engine.evaluate_on_host`) and :func:`finish_epoch`, so that
+directory; its epoch is :func:`jgppn.train.engine.train_epoch` compiled, a validation pass over one
+compiled eval batch (:func:`jgppn.train.engine.evaluate_on_host`) and :func:`finish_epoch`, so that
 validation, the final evaluation of all splits and streamed blocks share one eval program.
 
 Data too large for the device (the paper's 10k mazes of 15×15 at 64×64 are 110 GB of uint8
@@ -38,10 +38,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jgppn import engine
-from jgppn.engine import HParams, TrainConfig, TrainSettings, TrainState
 from jgppn.models import PlannerConfig, count_params
-from jgppn.training import cross_entropy, cross_entropy_sum, loss_count, policy_maze_metrics
+from jgppn.train import engine
+from jgppn.train.engine import HParams, TrainConfig, TrainSettings, TrainState
+from jgppn.train.training import cross_entropy, cross_entropy_sum, loss_count, policy_maze_metrics
 
 from .model import (
     DoomModelConfig,
@@ -62,12 +62,12 @@ from .splits import (  # noqa: F401  (re-exported: the 3D training API)
 METRICS = ("loss", "policy_loss", "design_loss", "acc", "opt", "suc", "interior_acc", "spl")
 """Per-split metrics, in this order everywhere (means over mazes); ``interior_acc`` is %Acc
 without the border cells (see :func:`jgppn.doom.model.design_accuracy`); ``spl`` is SPL
-(:mod:`jgppn.metrics`; added later: history rows and summaries written before lack it)."""
+(:mod:`jgppn.worlds.metrics`; added later: history rows and summaries written before lack it)."""
 
 
 @dataclass(frozen=True)
 class DoomTrainConfig(TrainSettings):
-    """Static settings of a 3D training run: the model, :class:`jgppn.engine.TrainSettings`
+    """Static settings of a 3D training run: the model, :class:`jgppn.train.engine.TrainSettings`
     (100 epochs and evaluation batches of 32 by default) and ``design_weight``, the scale of
     the design BCE in the loss."""
 
@@ -165,7 +165,7 @@ def per_maze_metrics(config: DoomTrainConfig, batch: DoomSplit, logits, design_l
 
 @dataclass(frozen=True)
 class DoomTask:
-    """The 3D task for :mod:`jgppn.engine`: images and a goal map to a predicted design and a
+    """The 3D task for :mod:`jgppn.train.engine`: images and a goal map to a predicted design and a
     policy planned on it; the loss and the :data:`METRICS` of the module doc."""
 
     config: DoomTrainConfig
@@ -227,7 +227,7 @@ def evaluate_params(config: DoomTrainConfig, params, split: DoomSplit):
 
 def evaluate_batched(config: DoomTrainConfig, params, split: DoomSplit) -> np.ndarray:
     """Means of the :data:`METRICS` like :func:`evaluate_params`, as a host loop over one
-    compiled batch (:func:`jgppn.engine.evaluate_on_host`). float64 [8]."""
+    compiled batch (:func:`jgppn.train.engine.evaluate_on_host`). float64 [8]."""
     return engine.evaluate_on_host(DoomTask(config), params, split)
 
 
@@ -235,7 +235,7 @@ def train_steps(config: DoomTrainConfig, params, opt_state, hparams: HParams,
                 split: DoomSplit, order, on_batches=None):
     """Updates over the batches ``order`` int [num_batches, B] of ``split`` (a ``lax.scan``):
     ``(params, opt_state, per_batch [num_batches, 8])`` (metrics before each update); see
-    :func:`jgppn.engine.train_steps`."""
+    :func:`jgppn.train.engine.train_steps`."""
     return engine.train_steps(DoomTask(config), params, opt_state, hparams, split, order,
                               on_batches)
 
@@ -250,7 +250,7 @@ def finish_epoch(state: TrainState, params, opt_state, key, train_means, val_mea
 def train_epoch(config: DoomTrainConfig, state: TrainState, hparams: HParams,
                 train: DoomSplit, on_batches=None):
     """The training half of an epoch: ``(params, opt_state, next key, train means [8])``
-    (:func:`jgppn.engine.train_epoch`)."""
+    (:func:`jgppn.train.engine.train_epoch`)."""
     return engine.train_epoch(DoomTask(config), state, hparams, train, on_batches)
 
 
@@ -294,17 +294,6 @@ def num_params(config: DoomTrainConfig, sample: DoomSplit) -> dict:
     counts = {name: count_params(tree) for name, tree in shapes.items()}
     counts["total"] = sum(counts.values())
     return counts
-
-
-def __getattr__(name: str):
-    # The disk layer (the driver, the streamed epoch, the run record's config) lives in
-    # jgppn.doom.fit, which imports this module; its names stay importable from here.
-    if name in ("fit_doom", "stream_epoch", "stream_evaluate", "RunError", "config_to_dict",
-                "config_from_dict", "normalised_config_dict"):
-        from . import fit
-
-        return getattr(fit, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [

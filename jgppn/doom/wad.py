@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jgppn.fileio import atomic_open
+from jgppn.io.fileio import atomic_open
 
 DEFAULT_CELL_SIZE = 64
 """Map units per maze cell (the Doom player is 56 high with a radius of 16)."""
@@ -386,7 +386,7 @@ def validate_udmf(
 
 def atomic_file(path: str | os.PathLike):
     """Open a temporary binary file next to ``path``; on success it replaces ``path``
-    (jgppn.fileio.atomic_open: on error ``path`` is left untouched)."""
+    (jgppn.io.fileio.atomic_open: on error ``path`` is left untouched)."""
     return atomic_open(path, "wb")
 
 

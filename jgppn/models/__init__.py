@@ -8,6 +8,8 @@ are the models (their equations first); :mod:`~jgppn.models.gppn_fused` and
 :mod:`~jgppn.models.vin_sparse` the fast forms of GPPN's and VIN's recurrences;
 :mod:`~jgppn.models.reference` the same planners written plainly; :mod:`~jgppn.models.common`
 the shared pieces (convolutions, initialisers, the fields every planner declares).
+
+May import :mod:`jgppn.worlds` and :mod:`jgppn.io` (:mod:`jgppn.layers`).
 """
 
 from __future__ import annotations

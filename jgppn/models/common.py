@@ -47,7 +47,7 @@ def conv2d(x: Array, kernel: Array) -> Array:
     Computed as patches @ kernel (im2col, see :func:`extract_patches`), accumulating in float32
     and returning float32. Not ``lax.conv``: XLA:CPU runs a convolution's kernel gradient inside
     a loop (the training loop's ``lax.scan`` over batches) as a naive convolution, far slower
-    than outside one (experiments/PERFORMANCE.md), while dots run at full speed everywhere.
+    than outside one (experiments/bench/PERFORMANCE.md), while dots run at full speed everywhere.
     """
     f, _, cin, cout = kernel.shape
     if f == 1:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from jgppn.mechanisms import get_mechanism
 from jgppn.models.remat import check_remat
+from jgppn.worlds.mechanisms import get_mechanism
 
 MODELS = ("vin", "gppn", "hypervin")
 GATES = ("single", "full")
@@ -57,7 +57,7 @@ class PlannerConfig:
         "custom" on CPU, "conv" on GPU and TPU. "conv" there is a judgement, not a
         measurement: the recurrent convs are convolutions that cuDNN/XLA:TPU run natively,
         and "custom"'s fused matmul and hand-written backward were tuned against XLA:CPU
-        only; the device benchmark (``experiments/bench_models.py``) times both.
+        only; the device benchmark (``experiments/bench/bench_models.py``) times both.
 
       Hyper-VIN's per-cell kernels are not a convolution: "custom" is its hand-written
       backward pass, "conv" and "autodiff" the same forward differentiated by JAX.

@@ -17,7 +17,7 @@ with h, c [N = B·S·S, l_h]. What this module changes is only how it is compute
 - :func:`single_gate_recurrence` has a hand-written backward pass (a custom VJP), and its
   evaluation forward runs the mazes as :data:`CPU_EVAL_CHAINS` independent chains on CPU.
 
-The measurements behind each choice are in experiments/PERFORMANCE.md. The model itself, its
+The measurements behind each choice are in experiments/bench/PERFORMANCE.md. The model itself, its
 parameters and the readable ``impl="conv"`` form are in :mod:`jgppn.models.gppn`.
 """
 
@@ -52,7 +52,7 @@ def _pad_to(x, axis: int, multiple: int):
     """Zero-pad ``x`` along ``axis`` to a multiple of ``multiple``.
 
     XLA:CPU's matmuls are faster when the output width is a multiple of 32 (measured in
-    experiments/PERFORMANCE.md), so the recurrence's weights get zero columns that its
+    experiments/bench/PERFORMANCE.md), so the recurrence's weights get zero columns that its
     outputs then ignore.
     """
     pad = -x.shape[axis] % multiple
@@ -77,7 +77,7 @@ def fused_project(h, wts: GateWeights, grid):
 
 # Per-gate constants: act = s·tanh(s·a) + b is σ(a) = ½·tanh(a/2) + ½ for i, f, o and tanh(a)
 # for g, one tanh per element (XLA:CPU runs tanh faster than the logistic's exp and divide;
-# experiments/PERFORMANCE.md).
+# experiments/bench/PERFORMANCE.md).
 _GATE_SCALE = np.array([0.5, 0.5, 1.0, 0.5], np.float32)[:, None]
 _GATE_SHIFT = np.array([0.5, 0.5, 0.0, 0.5], np.float32)[:, None]
 
@@ -97,7 +97,7 @@ def _gates(z, x, wts: GateWeights):
     """:func:`_activations` as four [N,l_h] arrays, each from its own columns of z.
 
     For the forward pass: the cell then fuses with them instead of reading back a stored
-    [N, 4, l_h] (faster: experiments/PERFORMANCE.md).
+    [N, 4, l_h] (faster: experiments/bench/PERFORMANCE.md).
     """
     lh = wts.w_ih.shape[0] // 4
     a = [z[:, k * lh:(k + 1) * lh] + x * wts.w_ih[k * lh:(k + 1) * lh]
@@ -176,7 +176,7 @@ def single_gate_recurrence(h0, c0, wts: GateWeights, steps: int, grid: tuple, dt
 
 # On CPU, the mazes of a forward pass without gradients (evaluation) run as this many
 # independent chains when the batch divides: one chain's gate maths overlaps the other's
-# matmul (measured in experiments/PERFORMANCE.md). The training forward, whose saves for the
+# matmul (measured in experiments/bench/PERFORMANCE.md). The training forward, whose saves for the
 # backward pass already overlap its matmul, keeps one chain, and so do accelerators (half-size
 # kernels, twice as many).
 CPU_EVAL_CHAINS = 2

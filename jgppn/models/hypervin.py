@@ -26,7 +26,7 @@ adding to, a dense ``[F·F·O, l_q·O]`` kernel gradient at every cell. "autodif
 the default on accelerators: Hyper-VIN has no convolution to hand to cuDNN) is the same
 forward differentiated by JAX; "reference" is
 :class:`jgppn.models.reference.ReferenceHyperVIN`. The measurement behind "custom" is in
-experiments/PERFORMANCE.md.
+experiments/bench/PERFORMANCE.md.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
 
     # Each max's cotangent of q is dv at its columns: scatter-adds of (K−1)·N·O entries (a
     # dense [K, N, C] stack summed over K instead ran XLA:CPU's slow major-axis reduction;
-    # experiments/PERFORMANCE.md).
+    # experiments/bench/PERFORMANCE.md).
     rows = jnp.arange(n, dtype=jnp.int32)[:, None]
     dq_r = dq.at[rows, jnp.concatenate([cols, (idx1 + offsets)[None]], axis=0)].add(
         jnp.concatenate([dvs, dv1[None]], axis=0))  # q_R is in every q-map, v¹'s max too

@@ -12,7 +12,7 @@ on rows N = B·S·S. What this module changes is only how it is computed: each q
 patch matmul, the argmax is a second float max (:func:`_max_argmax`), and
 :func:`value_recurrence` has a hand-written backward pass (a custom VJP) that uses that each
 max passes its gradient to one channel. The measurements behind these choices are in
-experiments/PERFORMANCE.md; the model itself and its readable ``impl="conv"`` form are in
+experiments/bench/PERFORMANCE.md; the model itself and its readable ``impl="conv"`` form are in
 :mod:`jgppn.models.vin`.
 
 Hyper-VIN (:mod:`jgppn.models.hypervin`) runs the same recurrence with per-cell kernels: it
@@ -37,7 +37,7 @@ def _max_argmax(q, o):
     l_q = q.shape[-1]
     v = q.max(axis=-1)
     # argmax as a second float max (l_q − j where q hits the max): XLA's variadic argmax
-    # reduce is much slower on CPU than two plain max reductions (experiments/PERFORMANCE.md).
+    # reduce is much slower on CPU than two plain max reductions (experiments/bench/PERFORMANCE.md).
     rank = jnp.where(q == v[..., None], jnp.arange(l_q, 0, -1, dtype=jnp.float32), 0.0)
     return v, (l_q - rank.max(axis=-1)).astype(jnp.int32)
 

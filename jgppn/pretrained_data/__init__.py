@@ -1,2 +1,0 @@
-"""Package data: the shipped pretrained planners (``NAME.npz`` + ``NAME.json``), read by
-:mod:`jgppn.pretrained`."""

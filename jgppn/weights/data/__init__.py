@@ -1,0 +1,2 @@
+"""Package data: the shipped pretrained planners (``NAME.npz`` + ``NAME.json``), read by
+:mod:`jgppn.weights`."""
