@@ -48,6 +48,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The models: models.md
+  - "GPPN's successors": successors.md
   - Training and sweeps: training.md
   - Seed studies: seed-studies.md
   - Reproducing the paper: reproduction.md

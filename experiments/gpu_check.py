@@ -22,6 +22,12 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    the first cell that a 2-core CPU cannot finish within one session); the full run's time is
    extrapolated (and labelled so) for a cell the budget cut short.
 
+5. ``symplan``: SymPlan's protocol (:mod:`experiments.studies.symplan`, the ``paper``
+   preset: VIN, GPPN, ConvGPPN, SymVIN and SymGPPN, 3 vmapped seeds each, 30 epochs) at
+   15x15, 28x28 and 50x50 in turn, one epoch of every planner at a time, for what the budget
+   leaves; its sweeps resume from ``--runs-dir``, its tables go to ``--out/<device-name>/
+   symplan/`` (the dry run: the ``smoke`` preset).
+
 Results go to ``--out/<device-name>/check.json`` and ``check.md``, rewritten after every row,
 so a killed run still leaves what it measured; each cell's ``config.json``, ``history.jsonl``,
 ``device.json`` and (once it finishes) ``summary.json`` go to
@@ -365,6 +371,33 @@ def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_
     return walls
 
 
+def check_symplan(rec: Recorder, dry_run: bool, budget: Budget, out_dir: str,
+                  runs_dir: str) -> None:
+    """SymPlan's table at each of its sizes (:mod:`experiments.studies.symplan`), advanced one
+    epoch of every planner at a time while the budget holds a minute more; a row per size."""
+    from experiments.studies import symplan
+
+    preset = "smoke" if dry_run else "paper"
+    protocol = symplan.PRESETS[preset]
+    if dry_run:  # one epoch: the path from training to the table, quickly
+        protocol = dataclasses.replace(protocol, epochs=1, seeds=1)
+    for size in protocol.sizes:
+        root = os.path.join(runs_dir, "symplan", preset, f"m{size}")
+        for epoch in range(1, protocol.epochs + 1):
+            if budget.left() < 60:
+                break
+            symplan.train_planners(protocol, size, root, os.path.join(runs_dir, "data"),
+                                   epoch, progress=False, stop=lambda: budget.left() < 60)
+        text = symplan.write_table(protocol, preset, size, root)
+        os.makedirs(os.path.join(out_dir, "symplan"), exist_ok=True)
+        with atomic_open(os.path.join(out_dir, "symplan", f"m{size}.md"), "w") as handle:
+            handle.write(text)
+        statuses = [symplan.planner_status(protocol, m, size, root) for m in symplan.PLANNERS]
+        rec.add("symplan", {"size": size, **{m: (f"{st['epochs']}/{st['of']}" if st else "--")
+                                             for m, st in zip(symplan.PLANNERS, statuses,
+                                                              strict=True)}})
+
+
 def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:
     """A timer that, after ``seconds``, marks the results as stopped and ends the process with
     exit code 3: a step that overruns its estimate (a slow compile) cannot spend the budget."""
@@ -417,9 +450,10 @@ def main(argv=None) -> int:
     if budget_s <= 0:
         parser.error(f"--budget-s must be positive, got {budget_s}")
     skip = {s for s in args.skip.split(",") if s}
-    unknown = skip - {"train", "sweep", "paper_run"}
+    unknown = skip - {"train", "sweep", "paper_run", "symplan"}
     if unknown:
-        parser.error(f"--skip: unknown sections {sorted(unknown)} (train, sweep, paper_run)")
+        parser.error(f"--skip: unknown sections {sorted(unknown)} (train, sweep, paper_run, "
+                     "symplan)")
     if not args.dry_run and jax.default_backend() == "cpu":
         print("note: no accelerator found; measuring the CPU at the paper's sizes",
               file=sys.stderr)
@@ -440,6 +474,8 @@ def main(argv=None) -> int:
         check_sweep(rec, sizes, budget, reserve=0.4 * budget_s)
     if "paper_run" not in skip:
         check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name), cells)
+    if "symplan" not in skip:
+        check_symplan(rec, args.dry_run, budget, out_dir, os.path.join(args.runs_dir, name))
     timer.cancel()
     rec.finish("finished")
     print(markdown(rec.data))

@@ -137,11 +137,12 @@ CELLS = (
          l_q=300),
     Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 1", l_h=75, l_q=300, seed=1),
     Cell("hypervin", "news", 20, 3, 30, "Table 10 Hyper-VIN seed 2", l_h=75, l_q=300, seed=2),
-    # Table 4's other dataset sizes at each model's best NEWS (K, F). VIN gets the paper's 30
-    # epochs; GPPN at 10k gets 20, the 200k mazes its 25k cell saw in 8, so that a smaller N
-    # is not also a smaller training budget; at 100k its 8 epochs see 800k
+    # Table 4's other dataset sizes at each model's best NEWS (K, F). VIN and GPPN at 10k both
+    # get the paper's 30 epochs on the same 10k/2k/2k split (SPLITS), so the two compare like
+    # for like; GPPN at 100k keeps 8 epochs (800k mazes seen)
     Cell("vin", "news", 20, 5, 30, "Table 4 VIN NEWS, 10k mazes", train=10000),
-    Cell("gppn", "news", 20, 11, 20, "Table 4 GPPN NEWS, 10k mazes", train=10000),
+    Cell("gppn", "news", 20, 11, 30, "Table 4 GPPN NEWS, 10k mazes, 30 epochs as VIN's",
+         train=10000),
     Cell("vin", "news", 20, 5, 30, "Table 4 VIN NEWS, 100k mazes", train=100000),
     Cell("gppn", "news", 20, 11, 8, "Table 4 GPPN NEWS, 100k mazes", train=100000),
     # Table 1's VIN drop at large F (92.7 at F=7, 86.8 at F=9), at F=9's best K, beside the
@@ -172,7 +173,7 @@ def dataset_for(cell: Cell, data_dir: str, progress: bool):
     if os.path.exists(path):
         return load_dataset(path, mechanism=cell.mechanism, size=SIZE), path
     if cell.data == "authors":
-        raise ValueError(f"{path} not found: make it with python -m experiments."
+        raise ValueError(f"{path} not found: make it with python -m experiments.studies."
                          f"authors_dataset --repo THEIR_CHECKOUT --seed {cell.data_seed} "
                          f"--mechanism {cell.mechanism} --out {path}")
     dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, *cell.sizes,

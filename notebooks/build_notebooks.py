@@ -98,6 +98,25 @@ for ax, (m, a) in zip(axes, actions.items(), strict=True):
     plot.draw_policy_errors(test.mazes[i], test.goal_maps[i], a[i], "news", ax=ax,
                             title=m.upper())
 fig.tight_layout()"""),
+    new_markdown_cell("""\
+## GPPN's successors: ConvGPPN, SymVIN, SymGPPN
+
+The same engine trains SymPlan's planners: ConvGPPN (a ConvLSTM fed the reward map at every
+step) and SymVIN / SymGPPN (VIN and that ConvLSTM built from D4 group convolutions). Their
+l_q counts regular fields of 8 channels each, so it is divided by 8 here to give every planner
+the same channel width. The table compares them with the VIN and GPPN trained above."""),
+    new_code_cell("""\
+successors = {}
+for model in ("convgppn", "symvin", "symgppn"):
+    l_q = scale.l_q if model == "convgppn" else max(1, scale.l_q // 8)
+    config = scale.train_config(model, l_q=l_q, group="d4")
+    _, successors[model] = jax.block_until_ready(
+        jgppn.make_train(config, data)(jax.random.key(0)))
+table = [[m.upper(), f"{100 * float(h['test_opt']):.1f}", f"{100 * float(h['test_suc']):.1f}"]
+         for m, h in [*((m, r.history) for m, r in runs.items()), *successors.items()]]
+print(f"{'planner':<10} {'test %Opt':>9} {'test %Suc':>9}")
+for name, opt, suc in table:
+    print(f"{name:<10} {opt:>9} {suc:>9}")"""),
     new_markdown_cell("## %Opt and %Suc on the test split"),
     new_code_cell("""\
 k = scale.k
@@ -115,15 +134,16 @@ print(plot.markdown_table(["policy", "%Opt", "%Suc"], rows))"""),
 ## Planners trained at the paper's scale, shipped with jgppn
 
 No training needed: `jgppn.pretrained(name)` loads a planner trained at the paper's settings
-(15x15 NEWS, 25k mazes, l_h 150 / l_q 600, RMSprop 1e-3) on this project's CPU. Here they plan
-on new 15x15 mazes (a dataset seed none of them saw), beside value iteration with the same K,
+(15x15, 25k mazes, l_h 150 / l_q 600, RMSprop 1e-3) on this project's CPU. Here the NEWS ones
+(`jgppn.pretrained_names("news")`; `jgppn.pretrained_names()` lists all, DiffDrive included)
+plan on new 15x15 mazes (a dataset seed none of them saw), beside value iteration with the same K,
 whatever the notebook's scale; `jgppn.pretrained_info(name)` has how each was trained. A
 learned planner can beat value iteration run for the same K: an F x F recurrent kernel
 carries the value (F - 1) / 2 cells an iteration, value iteration's one."""),
     new_code_cell("""\
 fresh = jgppn.build_dataset(7, "news", 15, 0, 0, min(scale.test, 500), progress=False).test
 shipped, ks = {}, set()
-for name in jgppn.pretrained_names():
+for name in jgppn.pretrained_names("news"):
     config, params = jgppn.pretrained(name)
     logits = jgppn.make_planner(config).apply({"params": params}, fresh.mazes, fresh.goal_maps)
     shipped[f"{name} (K={config.k}, F={config.f})"] = jgppn.actions_from_logits(logits)

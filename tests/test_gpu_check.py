@@ -68,6 +68,10 @@ def test_dry_run_measures_every_section(dry_run):
         assert config["config"]["optimizer"] == "rmsprop"
         assert config["hparams"]["learning_rate"] == pytest.approx(cell.lr)
     assert not (out_dir / "paper-cells" / DRY_CELLS[2]).exists()
+    (symplan,) = sections["symplan"]  # SymPlan's planners, each trained to its last epoch
+    assert symplan == {"size": 7, "vin": "1/1", "gppn": "1/1", "convgppn": "1/1",
+                       "symvin": "1/1", "symgppn": "1/1"}
+    assert "| SymGPPN | 1 | test |" in (out_dir / "symplan" / "m7.md").read_text()
     text = (out_dir / "check.md").read_text()
     assert "## train" in text and "## sweep" in text and "## paper_run" in text
 

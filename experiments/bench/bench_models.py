@@ -108,10 +108,24 @@ ALTERNATIVES = (("bf16", {"dtype": "bfloat16"}), ("unroll=2", {"unroll": 2}),
                 ("lax.conv recurrence", {"impl": "conv"}))
 
 
+# SymPlan's 2D-navigation settings (K 30, F 3 at 15x15; l_h 150, l_q 40, D4), for the five
+# planners of its table; ``--which symplan`` also prints each step time as a ratio to GPPN's.
+SYMPLAN_SETTINGS = dict(mechanism="news", k=30, f=3, l_h=150, l_q=40)
+SYMPLAN_PLANNERS = ("gppn", "vin", "convgppn", "symvin", "symgppn")  # GPPN first: the ratios
+
+
+def symplan_variants() -> list[Variant]:
+    """The five planners of SymPlan's table at its settings (SymVIN and SymGPPN over D4)."""
+    return [(f"{name} K=30 F=3", make_planner(PlannerConfig(model=name, **SYMPLAN_SETTINGS)))
+            for name in SYMPLAN_PLANNERS]
+
+
 def variants(which: str) -> list[Variant]:
     """The configurations to time: each default, then the alternatives that were tried
     (:data:`ALTERNATIVES`; "lax.conv recurrence" is ``impl="conv"``, whose stem and policy are
-    the same patch matmuls as the default's)."""
+    the same patch matmuls as the default's); ``"symplan"``: :func:`symplan_variants`."""
+    if which == "symplan":
+        return symplan_variants()
     out: list[Variant] = []
     for name, config in (("gppn", PlannerConfig(model="gppn", k=20, f=9)),
                          ("vin", PlannerConfig(model="vin", k=20, f=5))):
@@ -126,23 +140,30 @@ def variants(which: str) -> list[Variant]:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--which", default="all", choices=["all", "main", "gppn", "vin"])
+    parser.add_argument("--which", default="all", choices=["all", "main", "gppn", "vin", "symplan"])
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--size", type=int, default=15)
     parser.add_argument("--iters", type=int, default=3, help="steps per timing")
     parser.add_argument("--repeats", type=int, default=3, help="timings per variant (best kept)")
     args = parser.parse_args(argv)
 
+    widths = "l_h 150, l_q 40, K 30, F 3" if args.which == "symplan" else "l_h 150, l_q 600"
     print(f"jax {jax.__version__} on {CORES} CPU cores; batch {args.batch}, "
-          f"{args.size}x{args.size} NEWS, l_h 150, l_q 600; load average "
+          f"{args.size}x{args.size} NEWS, {widths}; load average "
           f"{os.getloadavg()[0]:.1f} at start")
     print("mazes/s by wall clock, and [by this process's CPU time / cores] (the idle-machine "
           "estimate when the cores are shared)")
-    print(f"{'variant':<26} {'train':>7} {'[cpu]':>7} {'eval':>7} {'[cpu]':>7} {'compile s':>10}")
+    print(f"{'variant':<26} {'train':>7} {'[cpu]':>7} {'eval':>7} {'[cpu]':>7} {'compile s':>10}"
+          + (f" {'step/GPPN':>10}" if args.which == "symplan" else ""))
+    gppn_rate = None
     for label, model in variants(args.which):
         r = bench(model, 4, 1, args.batch, args.size, args.iters, args.repeats)
+        ratio = ""
+        if args.which == "symplan":
+            gppn_rate = r["train"] if label.startswith("gppn") else gppn_rate
+            ratio = f" {gppn_rate / r['train']:>10.2f}" if gppn_rate else f" {'':>10}"
         print(f"{label:<26} {r['train']:>7.1f} {r['train_cpu']:>7.1f} {r['eval']:>7.1f} "
-              f"{r['eval_cpu']:>7.1f} {r['compile']:>10.1f}", flush=True)
+              f"{r['eval_cpu']:>7.1f} {r['compile']:>10.1f}{ratio}", flush=True)
 
 
 if __name__ == "__main__":

@@ -129,10 +129,14 @@ class _Pause(Exception):
 
 
 def train_planners(protocol: Protocol, size: int, root: str, data_dir: str,
-                   until_epoch: int | None, chunk="auto", progress: bool = True) -> None:
-    """Train (or continue) every planner up to ``until_epoch`` (None: to the end)."""
+                   until_epoch: int | None, chunk="auto", progress: bool = True,
+                   stop=None) -> None:
+    """Train (or continue) every planner up to ``until_epoch`` (None: to the end).
+    ``stop()``, if given, is asked after every epoch: True pauses the study there (the
+    device check's time budget)."""
     def pause(group, epoch, row):
-        if until_epoch is not None and epoch >= until_epoch and epoch < protocol.epochs:
+        if epoch < protocol.epochs and ((until_epoch is not None and epoch >= until_epoch)
+                                        or (stop is not None and stop())):
             raise _Pause
 
     for model in PLANNERS:
@@ -145,6 +149,8 @@ def train_planners(protocol: Protocol, size: int, root: str, data_dir: str,
                 os.path.exists(os.path.join(group_dir, "result.json")) and \
                 done < protocol.epochs:
             continue  # already at this budget
+        if stop is not None and stop():
+            return
         try:
             run_sweep(spec, out, resume=os.path.exists(os.path.join(out, "spec.json")),
                       chunk=chunk, progress=progress, on_epoch=pause)
