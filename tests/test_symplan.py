@@ -225,3 +225,43 @@ def test_trains_through_the_engine(model, data):
     assert np.isfinite(loss).all() and loss[-1] < loss[0]
     _, both = jax.vmap(train, in_axes=(0, None))(keys, HParams(learning_rate=3e-3))
     np.testing.assert_allclose(both["train_loss"][1], second["train_loss"], rtol=1e-5)
+
+
+def test_cli_run_directory_evaluates_resumes_and_exports(dataset, tmp_path, capsys):
+    """A SymGPPN run through the command line: its run directory evaluates, a second call
+    resumes it to more epochs, and its selected planner exports and reads back with the
+    group and head it was trained with."""
+    import json
+
+    from experiments import evaluate as evaluate_cli
+    from experiments import train as train_cli
+    from jgppn.train.run import fit
+    from jgppn.weights import pretrained_models as pt
+    from jgppn.worlds.data import load_dataset, save_dataset
+    from tests.helpers import Killed, kill_after
+
+    path = tmp_path / "news7.npz"
+    save_dataset(dataset, path)
+    flags = ["--model", "symgppn", "--group", "c4", "--equivariant-head", "--k", "3", "--f",
+             "3", "--l-h", "4", "--l-q", "2", "--batch-size", "16", "--eval-batch-size", "32",
+             "--quiet", "--data", str(path), "--out", str(tmp_path / "run")]
+    config = TrainConfig(planner=PlannerConfig(model="symgppn", mechanism="news", k=3, f=3,
+                                               l_h=4, l_q=2, group="c4",
+                                               equivariant_head=True),
+                         epochs=2, batch_size=16, eval_batch_size=32)
+    with pytest.raises(Killed):  # stopped after its first epoch, as a kill would
+        fit(config, load_dataset(str(path)), 0, str(tmp_path / "run"), progress=False,
+            data_path=str(path), on_epoch=kill_after(1))
+    assert train_cli.main(flags + ["--epochs", "2", "--resume"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["epochs_done"] == 2
+    capsys.readouterr()
+    assert evaluate_cli.main([str(tmp_path / "run"), "--data", str(path)]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["test"]["opt"] == pytest.approx(summary["test_opt"], abs=1e-6)
+    pt.export(str(tmp_path / "run"), "sym", "a test planner", str(tmp_path / "out"),
+              fresh_mazes=8)
+    config, params = pt.read_planner(tmp_path / "out", "sym")
+    assert (config.model, config.group, config.equivariant_head) == ("symgppn", "c4", True)
+    mazes, goals = mazes_and_goals("news", num=1, size=7)
+    assert make_planner(config).apply({"params": params}, mazes, goals).shape == (1, 4, 1, 7, 7)
