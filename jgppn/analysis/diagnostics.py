@@ -36,7 +36,8 @@ from jgppn.worlds.metrics import actions_from_logits, policy_distances
 from jgppn.worlds.planning import optimal_action_mask, unreachable_distance
 
 DEFAULT_EDGES = (1, 5, 10, 15, 20, 30)
-VALUE_MAP_MODELS = ("vin", "hypervin")  # the planners whose intermediates hold v [K,B,O,S,S]
+# the planners whose intermediates hold v [K,B,O,S,S]
+VALUE_MAP_MODELS = ("vin", "hypervin", "dtvin")
 
 
 def check_edges(edges: Sequence[int]) -> tuple[int, ...]:

@@ -54,7 +54,7 @@ from jgppn.sweeps.sweep_spec import SweepSpec
 
 PRESETS = ("smoke", "cpu", "paper")
 PRESET_RANK = {"paper": 0, "cpu": 1, "smoke": 2}
-MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN"}
+MODEL_NAMES = {"vin": "VIN", "gppn": "GPPN", "hypervin": "Hyper-VIN", "dtvin": "DT-VIN"}
 MECHANISM_NAMES = {"news": "NEWS", "moore": "Moore", "diffdrive": "Diff. Drive"}
 _EPOCHS_VARIANT = re.compile(r"^(?P<base>.+)-e(?P<epochs>[1-9][0-9]*)$")
 

@@ -7,7 +7,10 @@ from dataclasses import dataclass
 from jgppn.models.remat import check_remat
 from jgppn.worlds.mechanisms import get_mechanism
 
-MODELS = ("vin", "gppn", "hypervin")
+MODELS = ("vin", "gppn", "hypervin", "dtvin", "convgppn", "symvin", "symgppn")
+# The planners built from group convolutions (PlannerConfig.group, equivariant_head):
+SYMMETRIC_MODELS = ("symvin", "symgppn")
+GROUPS = ("d4", "c4")
 GATES = ("single", "full")
 DTYPES = ("float32", "bfloat16")
 # How the planners compute (same maths, same parameters; speed and memory only):
@@ -29,6 +32,21 @@ class PlannerConfig:
       hypernetwork width). ``l_q``: q-channels per orientation (VIN, Hyper-VIN). Hyper-VIN keeps
       a predicted ``F·F·2O × l_q·O`` kernel per cell, so use a small ``l_q`` for it (the paper's
       Hyper-VIN table halved the hidden sizes: l_h=75, l_q=300, F=3).
+    - ``model`` "dtvin": DT-VIN (:mod:`jgppn.models.dtvin`), VIN with a transition kernel per
+      cell predicted from the maze; ``l_q`` is its latent actions per orientation (it keeps an
+      ``l_q·O × F·F·O`` kernel per cell: use a small ``l_q``) and ``hyper_kernel`` the
+      receptive field of the conv that predicts the kernel.
+    - ``model`` "convgppn", "symvin", "symgppn": SymPlan's planners (:mod:`jgppn.models.symplan`):
+      a ConvLSTM fed the reward map at every step, and VIN and that ConvLSTM built from group
+      convolutions. ``l_h`` is their stem width, ``l_q`` their recurrent features (fields: a
+      regular field has |G| channels, so SymVIN/SymGPPN are |G| times wider than the same
+      l_q in VIN); SymPlan's settings are l_h 150, l_q 40 (``experiments.studies.symplan``).
+    - ``group``: the symmetry of SymVIN/SymGPPN, "d4" (quarter-turns and mirrors, order 8) or
+      "c4" (quarter-turns, order 4); other planners ignore it.
+    - ``equivariant_head``: SymVIN/SymGPPN's readout; False (SymPlan's default) a plain 1×1
+      conv, True an exactly equivariant one (:func:`jgppn.models.groups.action_pooling`).
+      Symmetric planners need a position-only mechanism (news, moore): differential drive's
+      heading is not a field the grid's symmetries act on.
     - ``hyper_kernel``: odd receptive field of the Hyper-VIN hypernetwork's first convolution
       over the maze and goal map (default 3: each cell's predicted kernel sees its 3×3
       neighbourhood; 1: only its own cell). The paper's appendix does not say which it used;
@@ -75,6 +93,8 @@ class PlannerConfig:
     remat: int = 0
     impl: str = "auto"
     hyper_kernel: int = 3
+    group: str = "d4"
+    equivariant_head: bool = False
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -99,6 +119,21 @@ class PlannerConfig:
             raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {DTYPES}")
         if self.impl not in IMPLS:
             raise ValueError(f"unknown impl {self.impl!r}; expected one of {IMPLS}")
+        if self.group not in GROUPS:
+            raise ValueError(f"unknown group {self.group!r}; expected one of {GROUPS}")
+        if not isinstance(self.equivariant_head, bool):
+            raise ValueError(f"equivariant_head must be True or False, got "
+                             f"{self.equivariant_head!r}")
+        if self.equivariant_head and self.model not in SYMMETRIC_MODELS:
+            raise ValueError(f"equivariant_head=True is a readout of {SYMMETRIC_MODELS}, not of "
+                             f"model {self.model!r}")
+        if self.model in SYMMETRIC_MODELS and self.num_orientations != 1:
+            mirror = " (mirroring is not a symmetry of it)" if self.group == "d4" else ""
+            raise ValueError(f"model {self.model!r} (group {self.group!r}) cannot plan with "
+                             f"mechanism {self.mechanism!r}{mirror}: its goal map has a heading "
+                             f"per orientation, which the grid's rotations and mirrorings do "
+                             f"not act on as fields; use 'news' or 'moore', or model "
+                             f"'convgppn'")
 
     @property
     def cell_width(self) -> int:
@@ -111,7 +146,20 @@ class PlannerConfig:
                     else self.f ** 2 * self.l_h)
         if self.model == "vin":
             return max(self.l_h, self.l_q * o)
+        if self.model in ("convgppn", "symgppn"):  # the gate conv's F·F patches of [R, h]
+            return self.f ** 2 * (o + self.l_q) * self.group_order + 4 * self.l_q * self.group_order
+        if self.model == "symvin":
+            return max(self.l_h, self.l_q * self.group_order)
+        if self.model == "dtvin":  # the per-cell transition kernel T
+            return max(self.l_h, self.l_q * o * self.f ** 2 * o)
         return self.f ** 2 * 2 * o * self.l_q * o
+
+    @property
+    def group_order(self) -> int:
+        """|G|, channels per regular field of the planner (1 for non-symmetric planners)."""
+        if self.model not in SYMMETRIC_MODELS:
+            return 1
+        return {"c4": 4, "d4": 8}[self.group]
 
     @property
     def num_actions(self) -> int:

@@ -55,6 +55,7 @@ from jgppn.models.gppn_fused import (
     single_gate_hidden_maps,
     single_gate_recurrence,
 )
+from jgppn.models.highway import Highway, highway_steps
 from jgppn.models.remat import checkpointed_steps, segment_length
 
 __all__ = ["GPPN", "GateWeights", "LSTMParams", "lstm_update", "single_gate_recurrence"]
@@ -111,13 +112,20 @@ class GPPN(OptimisedPlannerBase):
     whose hand-written backward pass then runs per segment on residuals that its forward
     recomputes just before; for "autodiff"/"conv" and the full gate JAX differentiates each
     segment's scan. ``return_intermediates`` (no gradients taken) ignores ``remat``.
+
+    ``highway=Highway(actions, lengths, J)`` (:mod:`jgppn.models.highway`) returns
+    ``(logits, H)``: the same logits and the highway sum H (float32 []) of layers J, 2J, .. ≤ K,
+    layer n the policy of h^n, summed inside the scan. That path is differentiated by JAX in
+    every form (the single gate's "custom" runs its forward as "autodiff") and checkpointed
+    per ``remat`` like the others.
     """
 
     gate: str = "single"
     impl: str = "auto"
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, lh, dt = self.num_orientations, self.l_h, self.dtype
         x = planner_inputs(mazes, goal_maps, o, dt)
         grid = x.shape[:3]
@@ -129,25 +137,39 @@ class GPPN(OptimisedPlannerBase):
         h0 = (hc[..., :lh] + b_h0).astype(dt).reshape(-1, lh)
         c0 = (hc[..., lh:] + b_c0).reshape(-1, lh)
 
-        if self.gate == "single":
-            h, mid = self._single_gate(h0, c0, grid, return_intermediates)
-        else:
-            h, mid = self._full_gate(h0, c0, grid, return_intermediates)
         pi = Conv(self.num_actions * o, 1, lh, use_bias=False, dtype=dt, name="policy")
+        readout = None
+        if highway is not None:
+            if return_intermediates:
+                raise ValueError("return_intermediates and highway cannot be combined")
+            k_pi = pi.weights()[0][0, 0].astype(dt)
+
+            def logits_of(hc):
+                h = hc[0].reshape(*grid, lh).astype(dt)
+                return to_logits(dense(h, k_pi), self.num_actions, o)
+
+            readout = (highway, logits_of)
+        if self.gate == "single":
+            h, mid = self._single_gate(h0, c0, grid, return_intermediates, readout)
+        else:
+            h, mid = self._full_gate(h0, c0, grid, return_intermediates, readout)
         logits = to_logits(pi(h.reshape(*grid, lh)), self.num_actions, o)
+        if highway is not None:
+            return logits, mid
         if not return_intermediates:
             return logits
         hs = [h0[None]] + ([mid, h[None]] if self.k > 1 else [])
         hs = jnp.concatenate(hs, axis=0).reshape(-1, *grid, lh)
         return logits, {"h": hs.astype(jnp.float32)}
 
-    def _single_gate(self, h0, c0, grid, keep):
-        """K−1 single-gate updates of h0, c0 [N,l_h]: -> (h, h1..h_{K-2} [K−2,N,l_h] | None)."""
+    def _single_gate(self, h0, c0, grid, keep, readout=None):
+        """K−1 single-gate updates of h0, c0 [N,l_h]: -> (h, h1..h_{K-2} [K−2,N,l_h] | None);
+        with ``readout`` = (highway, logits_of): -> (h, highway sum)."""
         f, lh, dt, steps = self.f, self.l_h, self.dtype, self.k - 1
         k_x, b_x = Conv(1, f, lh, name="conv_x").weights()
         w_ih, w_hh, b_ih, b_hh = LSTMParams(1, lh, name="lstm")()
         impl = module_impl(self.impl)
-        if steps == 0:
+        if steps == 0 and readout is None:
             return h0, None
         if impl == "conv":
             w_hh, k_x = w_hh.astype(dt), k_x.astype(dt)
@@ -159,10 +181,16 @@ class GPPN(OptimisedPlannerBase):
             def cell(proj, c):
                 return lstm_update(proj[0] + proj[1] * w_ih[0] + b_ih + b_hh, c, dt)
 
+            if readout is not None:
+                return self._highway(project, cell, h0, c0, steps, readout)
             return self._recurrence(project, cell, h0, c0, steps, keep)
 
         # "custom" and "autodiff": the fused recurrence of jgppn.models.gppn_fused.
         wts = gate_weights(k_x, b_x, w_ih, w_hh, b_ih, b_hh, dt)
+        if readout is not None:
+            return self._highway(lambda h: fused_project(h, wts, grid),
+                                 lambda proj, c: fused_cell(proj, c, wts, dt),
+                                 h0, c0, steps, readout)
         if keep:  # the forward pass alone, keeping the hidden maps
             return single_gate_hidden_maps(h0, c0, wts, steps, grid, dt, self.unroll)
         if impl == "custom":
@@ -176,13 +204,13 @@ class GPPN(OptimisedPlannerBase):
                                 lambda proj, c: fused_cell(proj, c, wts, dt),
                                 h0, c0, steps, keep)
 
-    def _full_gate(self, h0, c0, grid, keep):
+    def _full_gate(self, h0, c0, grid, keep, readout=None):
         """K−1 ConvLSTM updates (all 4 gates from ConvF×F(h)); same outputs as _single_gate."""
         lh, dt = self.l_h, self.dtype
         k_g, b_g = Conv(4 * lh, self.f, lh, name="gates").weights()
         k_g = k_g.astype(dt)
         conv = conv2d_lax if module_impl(self.impl) == "conv" else conv2d
-        if self.k == 1:
+        if self.k == 1 and readout is None:
             return h0, None
 
         def project(h):
@@ -191,7 +219,18 @@ class GPPN(OptimisedPlannerBase):
         def cell(pre, c):
             return lstm_update(pre, c, dt)
 
+        if readout is not None:
+            return self._highway(project, cell, h0, c0, self.k - 1, readout)
         return self._recurrence(project, cell, h0, c0, self.k - 1, keep)
+
+    def _highway(self, project, cell, h0, c0, steps, readout):
+        """``steps`` updates ``h, c = cell(project(h), c)`` with the highway sum of
+        ``readout`` = (highway, logits_of) in the scan carry: -> (h, highway sum)."""
+        highway, logits_of = readout
+        (h, _), term = highway_steps(lambda hc: cell(project(hc[0]), hc[1]), logits_of,
+                                     (h0, c0), steps, 1, highway,
+                                     segment_length(self.remat, self.k), self.unroll)
+        return h, term
 
     def _recurrence(self, project, cell, h0, c0, steps, keep):
         """:func:`_autodiff_recurrence`'s (h, h1..h_{steps-1} if ``keep`` else None), its

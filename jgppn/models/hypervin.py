@@ -41,12 +41,15 @@ from jgppn.models.common import (
     Conv,
     OptimisedPlannerBase,
     conv2d_pair,
+    dense,
     fold_patches,
     planner_inputs,
     to_logits,
 )
 from jgppn.models.config import module_impl
+from jgppn.models.highway import Highway, highway_steps
 from jgppn.models.remat import segment_length
+from jgppn.models.vin import channel_max
 from jgppn.models.vin_sparse import (
     flat_patches,
     sparse_recurrence,
@@ -132,8 +135,11 @@ class HyperVIN(OptimisedPlannerBase):
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
     updates as segments of n (the last one shorter when n does not divide K−1), each under
     ``jax.checkpoint`` (JAX differentiates each segment's scan); -1 uses n = round(√K).
-    It applies to "autodiff"; "custom" ignores it, its backward pass keeping only v^k and the
-    max's channel per step. ``return_intermediates`` (no gradients taken) ignores it too.
+    "custom" with remat runs that checkpointed "autodiff" form (its own backward pass keeps
+    v^k and the max's channel for all K steps). ``return_intermediates`` (no gradients taken)
+    ignores it.
+    ``highway=Highway(actions, lengths, J)`` returns ``(logits, H)`` as
+    :class:`~jgppn.models.vin.VIN`'s (differentiated by JAX in every form).
     """
 
     f: int = 3
@@ -142,7 +148,8 @@ class HyperVIN(OptimisedPlannerBase):
     hyper_kernel: int = 3
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq, taps = self.l_q * o, f * f * o
         x = planner_inputs(mazes, goal_maps, o, dt)
@@ -160,14 +167,31 @@ class HyperVIN(OptimisedPlannerBase):
         pr = flat_patches(r.reshape(-1, o), grid, f, dt)
         args = (pr, w_r, w_v, self.k, grid, f, o, self.unroll)
         vs = None
+        pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
+        if highway is not None:
+            if return_intermediates:
+                raise ValueError("return_intermediates and highway cannot be combined")
+            q_r = patch_matmul(pr, w_r)
+            k_pi = pi.weights()[0][0, 0].astype(dt)
+
+            def qmap(v):
+                return q_r + patch_matmul(flat_patches(v, grid, f, dt), w_v)
+
+            def logits_of(v):
+                y = dense(qmap(v).reshape(*grid, cq).astype(dt), k_pi)
+                return to_logits(y, self.num_actions, o)
+
+            v, term = highway_steps(lambda v: channel_max(qmap(v), o), logits_of,
+                                    channel_max(q_r, o), self.k - 1, 1, highway,
+                                    segment_length(self.remat, self.k), self.unroll)
+            return to_logits(pi(qmap(v).reshape(*grid, cq)), self.num_actions, o), term
         if return_intermediates:
             q, _, vs = _value_fwd(*args)
             vs = vs.reshape(self.k, *grid, o)
-        elif module_impl(self.impl) == "custom":
+        elif module_impl(self.impl) == "custom" and not self.remat:
             q = value_recurrence(*args)
         else:  # "autodiff" or "conv"
             q = value_autodiff(*args, segment_length(self.remat, self.k), apply=patch_matmul)
-        pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
         logits = to_logits(pi(q.reshape(*grid, cq)), self.num_actions, o)
         if not return_intermediates:
             return logits

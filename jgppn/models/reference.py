@@ -33,6 +33,7 @@ import jax.numpy as jnp
 
 from jgppn.models.common import Conv, PlannerBase, planner_inputs, to_logits, torch_init
 from jgppn.models.gppn import LSTMParams
+from jgppn.models.highway import Highway, highway_steps
 
 Array = jax.Array
 
@@ -89,6 +90,21 @@ def _policy(module: nn.Module, y: Array, in_features: int) -> Array:
     return to_logits(conv(y, k_pi, dtype=module.dtype), a, o)
 
 
+def _with_highway(module: nn.Module, update, features, carry, in_features: int,
+                  highway: Highway):
+    """(logits, highway sum) of a recurrence ``carry = update(carry)`` from layer 1's carry:
+    K−1 updates, the highway sum (:mod:`jgppn.models.highway`) in the scan's carry, and the
+    1×1 ``policy`` conv of ``features(carry)`` [B,S,S,in_features] as every layer's readout."""
+    a, o = module.num_actions, module.num_orientations
+    k_pi, _ = Conv(a * o, 1, in_features, use_bias=False, name="policy").weights()
+
+    def logits_of(c):
+        return to_logits(conv(features(c), k_pi, dtype=module.dtype), a, o)
+
+    carry, term = highway_steps(update, logits_of, carry, module.k - 1, 1, highway)
+    return logits_of(carry), term
+
+
 def _reward_map(mazes, goal_maps, o: int, l_h: int, dt) -> tuple[Array, Array]:
     """VIN's and Hyper-VIN's stem, inside the calling module: the input X [B,S,S,O+1] and
     the reward map R̄ = Conv1×1(Conv3×3(X)) [B,S,S,O] (parameters ``h``, ``r``)."""
@@ -120,7 +136,8 @@ class ReferenceGPPN(PlannerBase):
     gate: str = "single"
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, lh, f, dt = self.num_orientations, self.l_h, self.f, self.dtype
         x_in = planner_inputs(mazes, goal_maps, o, jnp.float32)  # X [B,S,S,O+1]
         hid = conv(x_in, *Conv(lh, 3, o + 1, name="hid").weights(), dtype=dt)
@@ -152,6 +169,9 @@ class ReferenceGPPN(PlannerBase):
             h, c = lstm_cell(gate_inputs(h), c)
             return (h, c), h
 
+        if highway is not None:
+            return _with_highway(self, lambda hc: step(hc, None)[0], lambda hc: hc[0], (h, c),
+                                 lh, highway)
         hs = [h]
         if self.k > 1:
             (h, c), later = jax.lax.scan(step, (h, c), None, length=self.k - 1)  # h², .., h^K
@@ -180,7 +200,8 @@ class ReferenceVIN(PlannerBase):
     l_q: int = 600
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
         x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
@@ -196,6 +217,8 @@ class ReferenceVIN(PlannerBase):
             return v, v
 
         v = value_max(conv(r, w_r, dtype=dt), o)  # V̄^(1)
+        if highway is not None:
+            return _with_highway(self, lambda v: value_max(q_of(v), o), q_of, v, cq, highway)
         vs = [v]
         if self.k > 1:
             v, later = jax.lax.scan(step, v, None, length=self.k - 1)  # V̄^(2), .., V̄^(K)
@@ -249,7 +272,8 @@ class ReferenceHyperVIN(PlannerBase):
     hyper_kernel: int = 3
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
         x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
@@ -271,6 +295,8 @@ class ReferenceHyperVIN(PlannerBase):
             return v, v
 
         v = value_max(q_r, o)  # V̄^(1)
+        if highway is not None:
+            return _with_highway(self, lambda v: value_max(q_of(v), o), q_of, v, cq, highway)
         vs = [v]
         if self.k > 1:
             v, later = jax.lax.scan(step, v, None, length=self.k - 1)

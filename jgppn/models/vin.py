@@ -29,13 +29,21 @@ from jgppn.models.common import (
     OptimisedPlannerBase,
     conv2d_lax,
     conv2d_pair,
+    dense,
     planner_inputs,
     to_logits,
     torch_init,
 )
 from jgppn.models.config import module_impl
+from jgppn.models.highway import Highway, highway_steps
 from jgppn.models.remat import checkpointed_steps, segment_length
-from jgppn.models.vin_sparse import flat_patches, value_autodiff, value_maps, value_recurrence
+from jgppn.models.vin_sparse import (
+    flat_patches,
+    value_autodiff,
+    value_maps,
+    value_recurrence,
+    value_segmented,
+)
 
 __all__ = ["VIN", "channel_max", "value_recurrence"]
 
@@ -63,11 +71,19 @@ class VIN(OptimisedPlannerBase):
 
     ``remat`` (memory only, see :mod:`jgppn.models.remat`): 0 off; n ≥ 1 runs the K−1 value
     updates as segments of n (the last one shorter when n does not divide K−1), each under
-    ``jax.checkpoint``; -1 uses n = round(√K). It applies to "autodiff" and "conv", whose
-    backward passes would otherwise keep each step's [N, l_q·O] q-map. "custom" ignores it:
-    its hand-written backward pass already keeps only v^k and the argmax channel per step
-    (2·O numbers per cell, what a checkpoint would keep anyway), never a q-map.
+    ``jax.checkpoint``; -1 uses n = round(√K). For "autodiff" and "conv" the backward pass
+    would otherwise keep each step's [N, l_q·O] q-map. "custom"'s hand-written backward pass
+    keeps only v^k and the argmax channel per step (2·O numbers per cell), but for every one
+    of the K steps; with remat each segment is one call of that sparse recurrence
+    (:func:`~jgppn.models.vin_sparse.value_segmented`), so memory becomes K/n carries plus n
+    steps' (v, channel) pairs (at n = √K: 2√K maps instead of 2K).
     ``return_intermediates`` (no gradients taken) ignores ``remat`` too.
+
+    ``highway=Highway(actions, lengths, J)`` (:mod:`jgppn.models.highway`) returns
+    ``(logits, H)``: the same logits and the highway sum H (float32 []) of layers J, 2J, .. ≤ K,
+    layer n the policy of the q-map built from v^n, summed inside the scan. That path is
+    differentiated by JAX in every form ("custom" runs its forward as "autodiff") and
+    checkpointed per ``remat`` like the others.
     """
 
     f: int = 5
@@ -75,7 +91,8 @@ class VIN(OptimisedPlannerBase):
     impl: str = "auto"
 
     @nn.compact
-    def __call__(self, mazes, goal_maps, return_intermediates: bool = False):
+    def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
+                 highway: Highway | None = None):
         o, f, cq, dt = self.num_orientations, self.f, self.l_q * self.num_orientations, self.dtype
         x = planner_inputs(mazes, goal_maps, o, dt)
         grid = x.shape[:3]
@@ -86,6 +103,11 @@ class VIN(OptimisedPlannerBase):
         w = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq)).astype(dt)
 
         impl = module_impl(self.impl)
+        pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
+        if highway is not None:
+            if return_intermediates:
+                raise ValueError("return_intermediates and highway cannot be combined")
+            return self._highway(r, wq, w, grid, impl, pi, highway)
         if impl == "conv":
             q, vs = self._conv_recurrence(r.astype(dt), wq, w, return_intermediates)
         else:  # "custom" or "autodiff"
@@ -97,15 +119,42 @@ class VIN(OptimisedPlannerBase):
                 q, vs = value_maps(*args)
             elif impl == "autodiff":
                 q, vs = value_autodiff(*args, segment), None
+            elif segment:
+                q, vs = value_segmented(*args, segment), None
             else:
                 q, vs = value_recurrence(*args), None
             q = q.reshape(*grid, cq)
             vs = None if vs is None else vs.reshape(self.k, *grid, o)
-        pi = Conv(self.num_actions * o, 1, cq, use_bias=False, dtype=dt, name="policy")
         logits = to_logits(pi(q), self.num_actions, o)
         if not return_intermediates:
             return logits
         return logits, {"v": jnp.transpose(vs, (0, 1, 4, 2, 3)).astype(jnp.float32)}
+
+    def _highway(self, r, wq, w, grid, impl, pi, highway):
+        """(logits, highway sum): the recurrence with the highway sum in its scan carry."""
+        o, f, cq, dt = self.num_orientations, self.f, self.l_q * self.num_orientations, self.dtype
+        if impl == "conv":  # v [B,S,S,O]
+            q_r = conv2d_lax(r.astype(dt), wq)
+
+            def qmap(v):
+                return q_r + conv2d_lax(v.astype(dt), w)
+        else:  # "custom" and "autodiff": patch matmuls, v [N,O]
+            pr = flat_patches(r.reshape(-1, o), grid, f, dt)
+            q_r, w_flat = dense(pr, wq.reshape(-1, cq)), w.reshape(-1, cq)
+
+            def qmap(v):
+                return q_r + dense(flat_patches(v, grid, f, dt), w_flat)
+
+        k_pi = pi.weights()[0][0, 0].astype(dt)
+
+        def logits_of(v):
+            q = qmap(v).reshape(*grid, cq)
+            return to_logits(dense(q.astype(dt), k_pi), self.num_actions, o)
+
+        v, term = highway_steps(lambda v: channel_max(qmap(v), o), logits_of,
+                                channel_max(q_r, o), self.k - 1, 1, highway,
+                                segment_length(self.remat, self.k), self.unroll)
+        return to_logits(pi(qmap(v).reshape(*grid, cq)), self.num_actions, o), term
 
     def _conv_recurrence(self, r, wq, w, keep):
         """The recurrence with ``lax.conv`` for each q-conv: -> (final q [B,S,S,l_q·O],

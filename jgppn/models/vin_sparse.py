@@ -104,26 +104,30 @@ def sparse_recurrence(backward, apply=dense, doc: str = ""):
     return recurrence
 
 
+def _sparse_step(dv, idx, p_in, acc, pr32, wq_t, w_t, grid, f, o):
+    """Adjoint of one max ``v = max(P(r)·W^R + p_in·W^V)`` with cotangent dv [N,O] at the
+    channels idx [N,O] (``p_in`` None: the first max, of P(r)·W^R alone): -> (dv_in [N,O] or
+    None, acc) with acc = (dW^R.T, dW^V.T, dP(r)) accumulated."""
+    dwq_t, dw_t, dpr = acc
+    offsets = jnp.arange(o, dtype=jnp.int32) * (wq_t.shape[0] // o)
+    cols = (idx + offsets).reshape(-1)
+    dvf = dv.reshape(-1, 1)
+    dwq_t = dwq_t.at[cols].add(dvf * jnp.repeat(pr32, o, axis=0))
+    dpr = dpr + jnp.einsum("no,nop->np", dv, wq_t[cols].reshape(*idx.shape, -1))
+    dv_in = None
+    if p_in is not None:
+        dw_t = dw_t.at[cols].add(dvf * jnp.repeat(p_in, o, axis=0))
+        dp = jnp.einsum("no,nop->np", dv, w_t[cols].reshape(*idx.shape, -1))
+        dv_in = fold_patches(dp.reshape(*grid, -1), f).reshape(dv.shape[0], o)
+    return dv_in, (dwq_t, dw_t, dpr)
+
+
 def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
     pr, wq, w, idx1, vs, idxs, v_last = saved
-    dt, l_q = w.dtype, w.shape[1] // o
+    dt = w.dtype
     wq_t, w_t = wq.T.astype(jnp.float32), w.T.astype(jnp.float32)
     pr32 = pr.astype(jnp.float32)
-    offsets = jnp.arange(o, dtype=jnp.int32) * l_q
-
-    def sparse_step(dv, idx, p_in, acc):
-        """Adjoint of one max with cotangent dv [N,O] at channels idx [N,O]."""
-        dwq_t, dw_t, dpr = acc
-        cols = (idx + offsets).reshape(-1)
-        dvf = dv.reshape(-1, 1)
-        dwq_t = dwq_t.at[cols].add(dvf * jnp.repeat(pr32, o, axis=0))
-        dpr = dpr + jnp.einsum("no,nop->np", dv, wq_t[cols].reshape(*idx.shape, -1))
-        dv_in = None
-        if p_in is not None:
-            dw_t = dw_t.at[cols].add(dvf * jnp.repeat(p_in, o, axis=0))
-            dp = jnp.einsum("no,nop->np", dv, w_t[cols].reshape(*idx.shape, -1))
-            dv_in = fold_patches(dp.reshape(*grid, -1), f).reshape(dv.shape[0], o)
-        return dv_in, (dwq_t, dw_t, dpr)
+    consts = (pr32, wq_t, w_t, grid, f, o)
 
     # The final q: a dense cotangent.
     p_last = flat_patches(v_last, grid, f, jnp.float32)
@@ -133,11 +137,78 @@ def _value_vjp_bwd(k, grid, f, o, unroll, saved, dq):
     def body(carry, xs):
         dv, acc = carry
         v_in, idx = xs
-        return sparse_step(dv, idx, flat_patches(v_in, grid, f, jnp.float32), acc), None
+        return _sparse_step(dv, idx, flat_patches(v_in, grid, f, jnp.float32), acc,
+                            *consts), None
 
     (dv, acc), _ = jax.lax.scan(body, (dv, acc), (vs, idxs), reverse=True, unroll=unroll)
-    _, (dwq_t, dw_t, dpr) = sparse_step(dv, idx1, None, acc)
+    _, (dwq_t, dw_t, dpr) = _sparse_step(dv, idx1, None, acc, *consts)
     return dpr.astype(dt), dwq_t.T.astype(dt), dw_t.T.astype(dt)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5, 6, 7, 8))
+def value_updates(v, pr, wq, w, n: int, grid: tuple, f: int, o: int, unroll: int):
+    """v [N,O] after n ≥ 1 updates ``v = max(P(r)·W^R + P(v)·W^V)`` (arguments as
+    :func:`value_recurrence`'s): a segment of the recurrence, for ``remat``.
+
+    The backward pass is :func:`value_recurrence`'s sparse one (each max passes its gradient
+    to one channel, the first maximal one), keeping v and the max's channel per update.
+    """
+    return _updates_fwd(v, pr, wq, w, n, grid, f, o, unroll)[0]
+
+
+def _updates_fwd(v, pr, wq, w, n, grid, f, o, unroll):
+    q_r = dense(pr, wq)
+
+    def body(v, _):
+        v_next, idx = _max_argmax(q_r + dense(flat_patches(v, grid, f, w.dtype), w), o)
+        return v_next, (v, idx)
+
+    v_out, (vs, idxs) = jax.lax.scan(body, v, None, length=n, unroll=unroll)
+    return v_out, (pr, wq, w, vs, idxs)
+
+
+def _updates_bwd(n, grid, f, o, unroll, saved, dv):
+    pr, wq, w, vs, idxs = saved
+    dt = w.dtype
+    wq_t, w_t = wq.T.astype(jnp.float32), w.T.astype(jnp.float32)
+    pr32 = pr.astype(jnp.float32)
+    consts = (pr32, wq_t, w_t, grid, f, o)
+    acc = (jnp.zeros_like(wq_t), jnp.zeros_like(w_t), jnp.zeros_like(pr32))
+
+    def body(carry, xs):
+        dv, acc = carry
+        v_in, idx = xs
+        return _sparse_step(dv, idx, flat_patches(v_in, grid, f, jnp.float32), acc,
+                            *consts), None
+
+    (dv, (dwq_t, dw_t, dpr)), _ = jax.lax.scan(body, (dv.astype(jnp.float32), acc),
+                                               (vs, idxs), reverse=True, unroll=unroll)
+    return dv, dpr.astype(dt), dwq_t.T.astype(dt), dw_t.T.astype(dt)
+
+
+value_updates.defvjp(_updates_fwd, _updates_bwd)
+
+
+def first_max(q, o):
+    """[N, O·l_q] -> [N, O], the max per orientation read at the first maximal channel (so
+    JAX's gradient goes to that one channel, as the sparse backward passes route it)."""
+    q = q.reshape(q.shape[0], o, -1)
+    return jnp.take_along_axis(q, jnp.argmax(q, axis=-1)[..., None], axis=-1)[..., 0]
+
+
+def value_segmented(pr, wq, w, k, grid, f, o, unroll, segment):
+    """:func:`value_recurrence`'s final q with its K−1 updates checkpointed every ``segment``
+    ≥ 1 updates (:func:`~jgppn.models.remat.checkpointed_steps`), each segment one
+    :func:`value_updates`: the backward pass keeps v at each segment's start and, for one
+    segment at a time, v and the max's channel per update. v¹ and the final q are
+    differentiated by JAX."""
+    q_r = dense(pr, wq)
+
+    def run(v, n):
+        return value_updates(v, pr, wq, w, n, grid, f, o, unroll)
+
+    v = checkpointed_steps(run, first_max(q_r, o), k - 1, segment)
+    return q_r + dense(flat_patches(v, grid, f, w.dtype), w)
 
 
 value_recurrence = sparse_recurrence(_value_vjp_bwd, doc="""Final q [N, l_q·O] of the VIN

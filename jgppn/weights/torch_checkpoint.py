@@ -65,6 +65,9 @@ def _layout(config: PlannerConfig) -> tuple[_Entry, ...]:
     """The authors' state_dict of ``config``'s planner, in their ``state_dict()`` order."""
     if config.model == "hypervin":
         raise StateDictError("the authors' code has no Hyper-VIN: no state_dict to map")
+    if config.model not in ("vin", "gppn"):
+        raise StateDictError(f"the authors' code has no {config.model!r} planner: no "
+                             f"state_dict to map")
     if config.model == "gppn" and config.gppn_gate != "single":
         raise StateDictError(f"the authors' GPPN is the single-gate model; gppn_gate="
                              f"{config.gppn_gate!r} has no state_dict there")
