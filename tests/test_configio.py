@@ -171,6 +171,8 @@ FLAGS = {
     "--max-grad-norm": ("max_grad_norm", 40.0), "--rmsprop-decay": ("rmsprop_decay", 0.99),
     "--rmsprop-eps": ("rmsprop_eps", 1e-6), "--mask-walls": ("mask_walls", False),
     "--eval-batch-size": ("eval_batch_size", 128), "--micro-batch": ("micro_batch", 0),
+    "--group": ("group", "d4"), "--equivariant-head": ("equivariant_head", False),
+    "--highway-loss": ("highway_loss", False), "--highway-interval": ("highway_interval", 10),
 }
 
 
@@ -201,7 +203,8 @@ def test_generated_flags_keep_every_name_default_and_meaning():
 
 def test_help_lists_the_closed_sets_and_bad_values_are_named():
     text = training_parser().format_help()
-    for choices in ("{vin,gppn,hypervin}", "{news,moore,diffdrive}", "{single,full}",
+    for choices in ("{vin,gppn,hypervin,dtvin,convgppn,symvin,symgppn}", "{news,moore,diffdrive}",
+                    "{single,full}",
                     "{float32,bfloat16}", "{auto,custom,conv,autodiff,reference}",
                     "{rmsprop,adam,sgd}"):
         assert choices in text

@@ -18,7 +18,7 @@ import typing
 
 from jgppn.io import configio
 from jgppn.models import PlannerConfig
-from jgppn.models.config import DTYPES, GATES, IMPLS, MODELS
+from jgppn.models.config import DTYPES, GATES, GROUPS, IMPLS, MODELS
 from jgppn.train.training import OPTIMIZERS, HParams, TrainConfig
 from jgppn.worlds.data import Dataset, build_dataset, load_dataset, save_dataset
 from jgppn.worlds.mechanisms import MECHANISMS
@@ -31,7 +31,7 @@ FLAG_NAMES = {"learning_rate": "lr"}
 """Fields whose flag is not the field's name: field -> flag (without ``--``)."""
 
 CHOICES = {"model": MODELS, "mechanism": tuple(MECHANISMS), "gppn_gate": GATES,
-           "dtype": DTYPES, "impl": IMPLS, "optimizer": OPTIMIZERS}
+           "dtype": DTYPES, "impl": IMPLS, "optimizer": OPTIMIZERS, "group": GROUPS}
 """The closed sets the configuration classes validate, shown in the usage."""
 
 HELP = {
@@ -41,11 +41,14 @@ HELP = {
     "k": "planning iterations K",
     "f": "recurrent kernel size F (odd)",
     "l_h": "hidden channels",
-    "l_q": "VIN q channels",
+    "l_q": "VIN q channels (DT-VIN: latent actions)",
     "gppn_gate": "GPPN gate: one-channel conv into a per-cell LSTM, or a ConvLSTM",
     "dtype": "compute dtype (parameters stay float32)",
     "hyper_kernel": "Hyper-VIN hypernetwork's receptive field over the maze (odd; 1: its own "
                     "cell only)",
+    "group": "symmetry group of symvin/symgppn (d4: rotations and mirrors; c4: rotations)",
+    "equivariant_head": "symvin/symgppn: an exactly equivariant readout instead of a plain 1x1 "
+                        "conv",
     "impl": "how the planner computes (speed only; auto: custom on CPU, conv on GPU/TPU)",
     "unroll": "scan unroll (speed)",
     "remat": "checkpoint the recurrence every n steps in the backward pass (memory; 0 off, "
@@ -57,6 +60,9 @@ HELP = {
     "mask_walls": "average the loss over free states only",
     "eval_batch_size": "mazes per evaluation batch (speed only)",
     "micro_batch": "mazes per forward/backward pass (speed only; 0 automatic)",
+    "highway_loss": "add DT-VIN's adaptive highway loss: every J-th layer's policy, over the "
+                    "states whose shortest path is at most that layer",
+    "highway_interval": "J, the highway loss's interval between scored layers",
     # HParams
     "learning_rate": "learning rate",
     "max_grad_norm": "clip gradients to this global norm",

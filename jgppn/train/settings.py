@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from jgppn.models import PlannerConfig
+from jgppn.models.highway import HIGHWAY_MODELS
 
 OPTIMIZERS = ("rmsprop", "adam", "sgd")
 
@@ -45,6 +46,25 @@ class TrainSettings:
 
 @dataclass(frozen=True)
 class TrainConfig(TrainSettings):
-    """Static settings of a 2D training run: the planner and :class:`TrainSettings`."""
+    """Static settings of a 2D training run: the planner and :class:`TrainSettings`.
+
+    ``highway_loss`` (DT-VIN's adaptive highway loss, :mod:`jgppn.models.highway`; any
+    planner): add to the cross-entropy of the final policy, on every ``highway_interval``-th
+    layer n (J, 2J, .. ≤ K), the cross-entropy of layer n's policy over the states whose
+    shortest-path length is at most n, averaged over the K // J scored layers and normalised
+    as the main loss (per state of the batch). Training only; evaluation scores the final
+    policy alone.
+    """
 
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
+    highway_loss: bool = False
+    highway_interval: int = 10
+
+    def __post_init__(self):
+        super().__post_init__()
+        value = self.highway_interval
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"highway_interval must be an integer >= 1, got {value!r}")
+        if self.highway_loss and self.planner.model not in HIGHWAY_MODELS:
+            raise ValueError(f"highway_loss is not available for model "
+                             f"{self.planner.model!r}; it is for {HIGHWAY_MODELS}")

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from jgppn.models import count_params, make_planner
+from jgppn.models.highway import NEVER, Highway, scored_layers
 from jgppn.train import engine
 from jgppn.train.engine import (  # noqa: F401  (the training API, re-exported for 2D users)
     CPU_MICRO_BATCH_FLOATS,
@@ -49,7 +50,7 @@ from jgppn.worlds.metrics import (
     metrics_from_distances,
     policy_distances_unchecked,
 )
-from jgppn.worlds.planning import optimal_distances_unchecked
+from jgppn.worlds.planning import optimal_distances_unchecked, unreachable_distance
 
 
 class SplitArrays(NamedTuple):
@@ -141,6 +142,29 @@ def policy_maze_metrics(mechanism, batch, logits):
     return metrics_from_distances(batch.mazes, batch.distances, achieved)
 
 
+def highway_lengths(distances):
+    """The highway loss's path length per state from the optimal distances [B,O,S,S]:
+    walls and unreachable states (the planning sentinel) never enter a layer's term."""
+    o, size = distances.shape[1], distances.shape[-1]
+    return jnp.where(distances < unreachable_distance(o, size), distances, NEVER)
+
+
+def highway_loss(config: TrainConfig, params, part, count):
+    """``(loss, final logits)`` with the adaptive highway loss (``config.highway_loss``):
+
+        loss = (CE_sum(final logits) + H / max(1, K // J)) / count
+
+    H the highway sum of layers J, 2J, .. ≤ K (:mod:`jgppn.models.highway`, accumulated in
+    the planner's scan), each over the states whose shortest path from ``part.distances`` is
+    at most the layer; CE_sum and ``count`` as the plain loss (:func:`cross_entropy_sum`)."""
+    planner, every = config.planner, config.highway_interval
+    highway = Highway(part.actions, highway_lengths(part.distances), every)
+    logits, term = make_planner(planner).apply({"params": params}, part.mazes, part.goal_maps,
+                                               highway=highway)
+    main = cross_entropy_sum(logits, part.actions, part.mazes, config.mask_walls)
+    return (main + term / max(1, scored_layers(planner.k, every))) / count, logits
+
+
 @dataclass(frozen=True)
 class PlannerTask:
     """The 2D task for :mod:`jgppn.train.engine`: a planner's policy from a maze and a goal map,
@@ -169,6 +193,8 @@ class PlannerTask:
                           self.config.mask_walls)
 
     def loss(self, params, part, count):
+        if self.config.highway_loss:
+            return highway_loss(self.config, params, part, count)
         logits = self._apply(params, part)
         return cross_entropy_sum(logits, part.actions, part.mazes,
                                  self.config.mask_walls) / count, logits
