@@ -27,6 +27,7 @@ import numpy as np
 from jgppn.io import checkpoint, configio
 from jgppn.io.fileio import append_jsonl, atomic_open, read_json, read_jsonl, write_json
 from jgppn.io.progress import BatchProgress
+from jgppn.train.memory import check_fits
 from jgppn.train.training import (
     THRESHOLDS,
     HParams,
@@ -264,6 +265,8 @@ def fit(config: TrainConfig, dataset: Dataset, seed: int, run_dir: str | os.Path
     def compile_epoch(state, on_batches):
         start = time.perf_counter()
         compiled = jit_run_epoch.lower(config, state, hp, data, on_batches=on_batches).compile()
+        # refuse a program too big for the device before it runs (StepMemoryError)
+        check_fits(compiled, "the training epoch", remat=config.planner.remat)
         return (lambda s: compiled(s, hp, data)), time.perf_counter() - start
 
     num_batches = len(dataset.train) // config.batch_size
