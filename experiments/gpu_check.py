@@ -18,9 +18,9 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
 4. ``paper_run``: paper-scale cells of :mod:`experiments.paper_cells`, one after another, at
    exactly each cell's settings, through :func:`jgppn.train.run.fit`, for as many epochs as the
    budget leaves (``--cells``; by default every cell not finished in
-   ``results_cpu/paper-cells/``, in that module's order, whose first is ``gppn-moore-k30-f9``,
-   the first cell that a 2-core CPU cannot finish within one session); the full run's time is
-   extrapolated (and labelled so) for a cell the budget cut short.
+   ``results_cpu/paper-cells/``, in that module's order, each at its own maze size, the
+   28x28 sweep over K in {14, 28, 56} last); the full run's time is extrapolated (and
+   labelled so) for a cell the budget cut short.
 
 5. ``symplan``: SymPlan's protocol (:mod:`experiments.studies.symplan`, the ``paper``
    preset: VIN, GPPN, ConvGPPN, SymVIN and SymGPPN, 3 vmapped seeds each, 30 epochs) at
@@ -76,7 +76,7 @@ class Sizes:
     planners: dict
     sweep_runs: tuple
     sweep_batches: int
-    run: dict  # the paper run: dataset sizes, planner, epochs
+    run: dict  # the paper run: dataset sizes, maze side, planner, epochs
     budget_s: float
     max_cells: int | None = None  # the paper run trains at most this many cells
 
@@ -87,7 +87,7 @@ PAPER = Sizes(
               "gppn": dict(model="gppn", k=20, f=9),
               "hypervin": dict(model="hypervin", k=20, f=3, l_h=75, l_q=300)},
     sweep_runs=(1, 8, 64), sweep_batches=4,
-    run=dict(),  # the cell's own dataset sizes, planner and epochs
+    run=dict(),  # the cell's own dataset sizes, maze side, planner and epochs
     budget_s=540.0)
 DRY = Sizes(
     maze=7, batch=4, bench_batches=2, eval_mazes=8, repeats=1,
@@ -95,7 +95,8 @@ DRY = Sizes(
               "gppn": dict(model="gppn", k=3, f=3, l_h=4),
               "hypervin": dict(model="hypervin", k=3, f=3, l_h=4, l_q=2)},
     sweep_runs=(1, 2), sweep_batches=1,
-    run=dict(train=16, valid=8, test=8, k=3, f=3, l_h=4, l_q=4, epochs=2, batch_size=4),
+    run=dict(train=16, valid=8, test=8, maze=7, k=3, f=3, l_h=4, l_q=4, epochs=2,
+             batch_size=4),
     budget_s=600.0, max_cells=2)  # two cells: the path from one cell to the next runs too
 
 
@@ -294,9 +295,11 @@ def _seconds(call) -> float:
 
 
 def unfinished_cells(results_root: str) -> list[Cell]:
-    """The paper cells without a ``summary.json`` under ``results_root``, in
-    :data:`experiments.paper_cells.CELLS` order, less those on the authors' dataset (their
-    generator needs a checkout and torch, which the device image lacks)."""
+    """The paper cells not finished under ``results_root`` (no ``summary.json``, or one of a
+    run a budget cut short: :func:`experiments.paper_cells.is_finished`), in
+    :data:`experiments.paper_cells.CELLS` order (the 28x28 sweep last), less those on the
+    authors' dataset (their generator needs a checkout and torch, which the device image
+    lacks)."""
     return [c for c in CELLS if c.data == "jgppn" and not is_finished(c, results_root)]
 
 
@@ -316,25 +319,26 @@ def check_paper_run(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str,
         slowest = max([slowest, *walls])
 
 
-def cell_settings(sizes: Sizes, cell: Cell) -> tuple[TrainConfig, tuple[int, int, int]]:
-    """The training configuration and (training, validation, test) mazes a cell runs with:
-    the cell's own, less what ``sizes.run`` overrides (the dry run's small sizes)."""
+def cell_settings(sizes: Sizes, cell: Cell) -> tuple[TrainConfig, tuple[int, int, int], int]:
+    """The training configuration, (training, validation, test) mazes and maze side a cell
+    runs with: the cell's own, less what ``sizes.run`` overrides (the dry run's small sizes)."""
     s = sizes.run
     base = cell.train_config()
     planner = dataclasses.replace(
         base.planner, **{key: s[key] for key in ("k", "f", "l_h", "l_q") if key in s})
     config = dataclasses.replace(base, planner=planner, epochs=s.get("epochs", cell.epochs),
                                  batch_size=s.get("batch_size", base.batch_size))
-    return config, ((s["train"], s["valid"], s["test"]) if "train" in s else cell.sizes)
+    counts = (s["train"], s["valid"], s["test"]) if "train" in s else cell.sizes
+    return config, counts, s.get("maze", cell.size)
 
 
 def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_dir: str,
                 cell: Cell) -> list[float]:
     """One cell through :func:`jgppn.train.run.fit`, resumed from ``runs_dir`` when it holds the
     cell; adds its rows and returns the wall seconds of the epochs it ran."""
-    config, counts = cell_settings(sizes, cell)
+    config, counts, maze = cell_settings(sizes, cell)
     tic = time.perf_counter()
-    dataset = build_dataset(cell.data_seed, cell.mechanism, sizes.maze, *counts,
+    dataset = build_dataset(cell.data_seed, cell.mechanism, maze, *counts,
                             progress=False)
     build_s = time.perf_counter() - tic
     run_dir = os.path.join(runs_dir, cell.name)

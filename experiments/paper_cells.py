@@ -4,8 +4,9 @@
     python -m experiments.paper_cells --cells gppn-news-k20-f11 [--runs-dir runs/paper-cells]
     python -m experiments.paper_cells --next          # the first cell not finished yet
 
-Every cell is 15x15 mazes, 25k/5k/5k (dataset seed 0; Table 4's cells name another size,
-with that size's splits: 10k/2k/2k, 100k/10k/10k),
+Every cell is 15x15 mazes unless it names another size (``-m28``: the 28x28 mazes of the
+varying-maze-size table, trained for its 100 epochs), 25k/5k/5k (dataset seed 0; Table 4's
+cells name another training size, with that size's splits: 10k/2k/2k, 100k/10k/10k),
 l_h 150, l_q 600, batch 32, RMSprop at the original's settings (lr 1e-3 unless the cell
 says otherwise, decay 0.99, eps 1e-6, gradient norm 40), at the (K, F) the cell names; the
 epoch budget is the cell's. Each cell is one ``experiments.train`` run directory under
@@ -32,6 +33,7 @@ from jgppn.models import PlannerConfig
 from jgppn.train.run import fit, training_hours
 from jgppn.train.training import HParams, TrainConfig
 from jgppn.worlds.data import build_dataset, load_dataset, save_dataset
+from jgppn.worlds.mazes import MIN_SIZE
 
 SIZE, TRAIN, VALID, TEST = 15, 25000, 5000, 5000
 # Table 4's dataset sizes: training mazes -> (validation, test) mazes
@@ -58,10 +60,14 @@ class Cell:
     train: int = TRAIN  # training mazes, one of SPLITS (Table 4)
     tag: str = ""  # the name's last part, telling this cell from one of the same settings
     # but another epoch budget (e.g. "e30": 30 epochs where the first run had 8)
+    size: int = SIZE  # maze side (the name says "-m28" where it is not 15)
 
     def __post_init__(self):
         if self.train not in SPLITS:
             raise ValueError(f"train={self.train}: Table 4's sizes are {sorted(SPLITS)}")
+        if isinstance(self.size, bool) or not isinstance(self.size, int) or (
+                self.size < MIN_SIZE):
+            raise ValueError(f"size={self.size!r}: a maze side is an integer >= {MIN_SIZE}")
 
     @property
     def sizes(self) -> tuple[int, int, int]:
@@ -83,11 +89,15 @@ class Cell:
             name += f"-{self.data}data"
         if self.train != TRAIN:
             name += f"-n{self.train // 1000}k"
+        if self.size != SIZE:
+            name += f"-m{self.size}"
         if self.tag:
             name += f"-{self.tag}"
         return name
 
     def train_config(self) -> TrainConfig:
+        """The run's configuration; the maze size is not in it but in the dataset
+        (:func:`dataset_for`), which :func:`jgppn.train.run.fit` records."""
         planner = PlannerConfig(model=self.model, mechanism=self.mechanism, k=self.k,
                                 f=self.f, l_h=self.l_h, l_q=self.l_q)
         return TrainConfig(planner=planner, epochs=self.epochs, batch_size=32,
@@ -123,6 +133,16 @@ CELLS = (
     # comparison is at 30 each)
     Cell("gppn", "diffdrive", 30, 9, 30, "Table 2 GPPN DiffDrive for the paper's 30 epochs",
          tag="e30"),
+    # GPPN NEWS and Moore for the paper's 30 epochs likewise, so that every kernel compares
+    # with VIN's 30; fresh runs from epoch 0 (the 8-epoch cells' checkpoints were not kept,
+    # only their histories in results_cpu/paper-cells/)
+    Cell("gppn", "news", 20, 11, 30, "Table 2 GPPN NEWS for the paper's 30 epochs", tag="e30"),
+    Cell("gppn", "moore", 30, 9, 30, "Table 2 GPPN Moore for the paper's 30 epochs",
+         tag="e30"),
+    # the varying-maze-size table at 28x28 (25k/5k/5k, its 100 epochs), NEWS at K = 56 (its
+    # appendix figure's K for m = 28) and each model's best F at 15x15 (VIN 5, GPPN 11)
+    Cell("vin", "news", 56, 5, 100, "Maze-size table VIN NEWS 28x28, K=56", size=28),
+    Cell("gppn", "news", 56, 11, 100, "Maze-size table GPPN NEWS 28x28, K=56", size=28),
     # GPPN's seed spread (Table 5) and learning rates (Table 9), each at the 8 epochs of the
     # seed-0, lr 1e-3 cell it is compared with
     Cell("gppn", "news", 20, 11, 8, "Table 5 GPPN NEWS seed 1", seed=1),
@@ -148,16 +168,27 @@ CELLS = (
     # Table 1's VIN drop at large F (92.7 at F=7, 86.8 at F=9), at F=9's best K, beside the
     # K=10 F=5 cell
     Cell("vin", "news", 10, 9, 30, "Table 1 VIN NEWS at F=9 (its best K)"),
+    # lowest priority, queued for an accelerator (experiments.gpu_check): the rest of the
+    # varying-maze-size table's sweep at 28x28 over K in {14, 28, 56}, 100 epochs each, at
+    # each model's best F per kernel at 15x15 (Table 6's cells above), NEWS first
+    *(Cell(model, mechanism, k, f, 100,
+           f"Maze-size table {model.upper()} {mechanism} 28x28, K={k}", size=28)
+      for mechanism, best_f in (("news", {"vin": 5, "gppn": 11}),
+                                ("moore", {"vin": 5, "gppn": 9}),
+                                ("diffdrive", {"vin": 3, "gppn": 9}))
+      for k in (14, 28, 56) for model, f in best_f.items()
+      if (mechanism, k) != ("news", 56)),  # NEWS at K = 56: the two cells above
 )
 CELLS_BY_NAME = {cell.name: cell for cell in CELLS}
 assert len(CELLS_BY_NAME) == len(CELLS), "cell names must be unique"
 
 
 def dataset_file(cell: Cell) -> str:
-    """The file name of a cell's dataset, e.g. ``news_15x15_25000_5000_5000_seed0.npz`` (the
-    report reads the training size back from it)."""
+    """The file name of a cell's dataset, e.g. ``news_15x15_25000_5000_5000_seed0.npz`` or
+    ``news_28x28_...`` (the report reads the training size back from it)."""
     train, valid, test = cell.sizes
-    name = f"{cell.mechanism}_{SIZE}x{SIZE}_{train}_{valid}_{test}_seed{cell.data_seed}.npz"
+    side = f"{cell.size}x{cell.size}"
+    name = f"{cell.mechanism}_{side}_{train}_{valid}_{test}_seed{cell.data_seed}.npz"
     return "authors_" + name if cell.data == "authors" else name
 
 
@@ -171,12 +202,12 @@ def train_size_of(path: str | None) -> int:
 def dataset_for(cell: Cell, data_dir: str, progress: bool):
     path = os.path.abspath(os.path.join(data_dir, dataset_file(cell)))
     if os.path.exists(path):
-        return load_dataset(path, mechanism=cell.mechanism, size=SIZE), path
+        return load_dataset(path, mechanism=cell.mechanism, size=cell.size), path
     if cell.data == "authors":
         raise ValueError(f"{path} not found: make it with python -m experiments.studies."
                          f"authors_dataset --repo THEIR_CHECKOUT --seed {cell.data_seed} "
                          f"--mechanism {cell.mechanism} --out {path}")
-    dataset = build_dataset(cell.data_seed, cell.mechanism, SIZE, *cell.sizes,
+    dataset = build_dataset(cell.data_seed, cell.mechanism, cell.size, *cell.sizes,
                             progress=progress)
     save_dataset(dataset, path)
     return dataset, path
@@ -227,8 +258,18 @@ def publish(run_dir: str, results_dir: str) -> None:
             handle.write("\n")
 
 
+def cut_short(summary: dict, epochs: int) -> bool:
+    """Whether a run's ``summary.json`` is of a run stopped before its ``epochs`` (a time
+    budget: ``fit(..., stop=...)`` writes the summary of the epochs done) and not diverged;
+    summaries written before ``epochs_done`` was recorded are of finished runs."""
+    return not summary.get("diverged", False) and summary.get("epochs_done", epochs) < epochs
+
+
 def is_finished(cell: Cell, results_root: str) -> bool:
-    return os.path.exists(os.path.join(results_root, cell.name, "summary.json"))
+    """A ``summary.json`` under ``results_root/<cell>/`` of a run that did all its epochs
+    (or diverged): one a budget cut short resumes from its run directory."""
+    path = os.path.join(results_root, cell.name, "summary.json")
+    return os.path.exists(path) and not cut_short(read_json(path), cell.epochs)
 
 
 def progress_of(cell: Cell, results_root: str) -> tuple[str, float | None]:

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 from experiments.paper.tables import NAMES as ORDER  # most important first
-from experiments.paper_cells import train_size_of
+from experiments.paper_cells import cut_short, train_size_of
 from jgppn.analysis import reproduce as rp
 from jgppn.io.fileio import atomic_open
 from jgppn.train.run import cores_used, training_hours
@@ -94,6 +94,22 @@ def table10_row(tables, planner: dict, mechanism: str, learning_rate: float) -> 
     return rows[0] if len(rows) == 1 else None
 
 
+def maze_size_row_opt(tables, planner: dict, mechanism: str, size: int, train_size: int,
+                      learning_rate: float) -> float | None:
+    """The paper's test %Opt at maze side ``size`` (the varying-maze-size table, the best
+    over its K sweep at that size) for a cell in that sweep: main widths, 25k mazes, lr 1e-3,
+    a K of the sweep and the model's best F at 15x15 (Table 2's); None for any other cell."""
+    key = "table:2d-varying-maze-size"
+    settings = tables.get(key, {}).get("settings", {})
+    model = planner["model"]
+    if (model not in ("vin", "gppn") or not at_main_widths(planner) or train_size != 25000
+            or learning_rate != 1e-3
+            or planner["k"] not in settings.get("K_sweep", {}).get(str(size), [])
+            or planner["f"] != rp.paper_best_kf(tables, model, mechanism)[1]):
+        return None
+    return rp.paper_value(tables, key, model=model, mechanism=mechanism, m=size)
+
+
 def paper_cells_section(root: str, tables=None) -> str:
     """Markdown of the paper-scale cells in ``root`` (``experiments.paper_cells``): one row
     per cell, finished or still running, beside the paper's Table 2 cell (test %Opt after 30
@@ -119,9 +135,10 @@ def paper_cells_section(root: str, tables=None) -> str:
         table10 = table10_row(tables, planner, mech, hparams["learning_rate"])
         main_widths = at_main_widths(planner)
         train_size = train_size_of(config.get("data"))
+        size = config.get("size", 15)
         at_best = (best_kf == (k, f) and hparams["learning_rate"] == 1e-3 and main_widths)
-        if not main_widths or train_size != 25000:
-            best_kf = None  # Table 6's epochs are at the main widths and 25k mazes
+        if not main_widths or train_size != 25000 or size != 15:
+            best_kf = None  # Table 6's epochs are at the main widths, 25k mazes and 15x15
         curve = [r["val_opt"] for r in history]
         reach = []
         for t in (50, 75, 90, 95):
@@ -130,7 +147,10 @@ def paper_cells_section(root: str, tables=None) -> str:
                                     mechanism=mech, threshold=t)
                      if best_kf == (k, f) and hparams["learning_rate"] == 1e-3 else None)
             reach.append(f"{ours or '--'} ({rp.fmt(paper, 0)})")
-        if table10 is not None or model == "hypervin" or not main_widths:
+        if size != 15:  # the maze-size table's row: its best K of the sweep, at the best F
+            paper_opt = maze_size_row_opt(tables, planner, mech, size, train_size,
+                                          hparams["learning_rate"])
+        elif table10 is not None or model == "hypervin" or not main_widths:
             # Table 10's cell at its halved widths; no paper cell at other widths
             paper_opt = table10["opt_mean"] if table10 is not None else None
         elif train_size != 25000:  # Table 4's cell at the best (K, F); none elsewhere
@@ -148,14 +168,18 @@ def paper_cells_section(root: str, tables=None) -> str:
         if device == "cpu" and "host_cpu" in record:  # which CPU: its speed and its rounding
             device = f"cpu ({record['host_cpu']})"
         hours = training_hours(history)
-        status = ("done" if summary else "running") + f" {len(history)}/" \
-            f"{config['config']['epochs']}"
+        epochs = config["config"]["epochs"]
+        complete = summary is not None and not cut_short(summary, epochs)
+        if summary is not None and not complete:  # a budget ended it; it resumes later
+            status = f"{len(history)} of {epochs} epochs"
+        else:
+            status = ("done" if summary else "running") + f" {len(history)}/{epochs}"
         test = (f"{100 * summary['test_opt']:.1f} / {100 * summary['test_suc']:.1f}"
                 if summary else "--")
         cores = cores_used(history)
         rows.append([name, status, device, f"{hours:.1f}", rp.fmt(cores),
                      f"{100 * max(curve):.1f}", test, rp.fmt(paper_opt), *reach])
-        if summary:
+        if complete:
             finished.append((name, config, summary, curve))
     if not rows:
         return ""
@@ -164,19 +188,24 @@ def paper_cells_section(root: str, tables=None) -> str:
          "paper test %Opt", "50%", "75%", "90%", "95%"], rows)
     spread = seed_spread_section(finished, tables) if finished else ""
     return ("## Paper-scale cells\n\n"
-            "Single runs at exactly the paper's settings (15x15, 25k/5k/5k mazes unless the "
+            "Single runs at exactly the paper's settings (15x15 unless the name says -m28: "
+            "28x28 mazes; 25k/5k/5k mazes unless the "
             "name says -n10k or -n100k: Table 4's 10k/2k/2k or 100k/10k/10k; l_h 150, "
             "l_q 600, batch 32, RMSprop lr 1e-3 unless the cell name says otherwise; "
             "`python -m experiments.paper_cells`), on this project's 2-core CPUs unless the "
             "device column names an accelerator (`experiments.gpu_check`). Test %Opt / %Suc "
-            "of the model selected on validation (finished cells only); paper test %Opt: its "
+            "of the model selected on validation (finished cells only; \"N of E epochs\": "
+            "a cell a time budget stopped after N of its E epochs, its selected model so "
+            "far); paper test %Opt: its "
             "Table 2 cell, after 30 epochs (Table 9's at a learning rate other than 1e-3; "
             "Table 10's mean over 7 runs for a cell at its halved widths, l_h 75 / l_q 300; "
             "Table 4's for a cell named -n10k or -n100k, trained on 10k or 100k mazes "
-            "at the paper's best (K, F)). "
+            "at the paper's best (K, F); the varying-maze-size table's for a cell named -m28, "
+            "the best over its K in {14, 28, 56} at the model's best F at 15x15, after 100 "
+            "epochs). "
             "The last four columns: epochs until validation %Opt first reaches 50/75/90/95% "
-            "(paper's Table 6 in parentheses, at its best (K, F), lr 1e-3 and 25k mazes "
-            "only; -- not reached in the epochs run). Hours: training epochs' wall time, "
+            "(paper's Table 6 in parentheses, at its best (K, F), lr 1e-3, 25k mazes and "
+            "15x15 only; -- not reached in the epochs run). Hours: training epochs' wall time, "
             "evaluation excluded. Cores: the epochs' CPU seconds over their wall seconds "
             "(the host's CPU on an accelerator; -- for cells run before it was recorded); a "
             "figure well under what the machine gives a run alone "

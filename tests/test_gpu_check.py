@@ -150,15 +150,54 @@ def test_bad_arguments_name_the_value(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_each_cell_runs_at_its_own_sizes_on_the_device():
-    """The device run trains a cell at the cell's own dataset sizes, planner and epochs;
-    the dry run at its small overrides."""
-    for name, counts in (("gppn-news-k20-f11", (25000, 5000, 5000)),
-                         ("vin-news-k20-f5-n10k", (10000, 2000, 2000)),
-                         ("gppn-news-k20-f11-n100k", (100000, 10000, 10000))):
+def test_each_cell_runs_at_its_own_sizes_on_the_device(tmp_path, monkeypatch):
+    """The device run trains a cell at the cell's own dataset sizes, maze side, planner and
+    epochs; the dry run at its small overrides."""
+    for name, counts, maze in (("gppn-news-k20-f11", (25000, 5000, 5000), 15),
+                               ("vin-news-k20-f5-n10k", (10000, 2000, 2000), 15),
+                               ("gppn-news-k20-f11-n100k", (100000, 10000, 10000), 15),
+                               ("gppn-news-k56-f11-m28", (25000, 5000, 5000), 28)):
         cell = paper_cells.CELLS_BY_NAME[name]
-        assert gpu_check.cell_settings(gpu_check.PAPER, cell) == (cell.train_config(), counts)
-    config, counts = gpu_check.cell_settings(gpu_check.DRY,
-                                             paper_cells.CELLS_BY_NAME["vin-news-k20-f5-n10k"])
-    assert counts == (16, 8, 8)
-    assert (config.planner.k, config.planner.l_h, config.epochs) == (3, 4, 2)
+        assert gpu_check.cell_settings(gpu_check.PAPER, cell) == (cell.train_config(), counts,
+                                                                  maze)
+    for name in ("vin-news-k20-f5-n10k", "gppn-news-k56-f11-m28"):
+        config, counts, maze = gpu_check.cell_settings(gpu_check.DRY,
+                                                       paper_cells.CELLS_BY_NAME[name])
+        assert (counts, maze) == ((16, 8, 8), 7)
+        assert (config.planner.k, config.planner.l_h, config.epochs) == (3, 4, 2)
+
+    class Built(Exception):
+        pass
+
+    def build_dataset(seed, mechanism, size, *counts, progress):  # stop before training
+        raise Built(seed, mechanism, size, counts)
+
+    monkeypatch.setattr(gpu_check, "build_dataset", build_dataset)
+    rec = gpu_check.Recorder(str(tmp_path), {"device": "x", "dry_run": False, "budget_s": 1.0,
+                                             "started": "now", "started_unix": 0.0})
+    with pytest.raises(Built) as built:
+        gpu_check._train_cell(rec, gpu_check.PAPER, gpu_check.Budget(60.0), str(tmp_path),
+                              str(tmp_path / "runs"),
+                              paper_cells.CELLS_BY_NAME["vin-moore-k28-f5-m28"])
+    assert built.value.args == (0, "moore", 28, (25000, 5000, 5000))
+
+
+def test_the_28x28_sweep_is_queued_last(tmp_path):
+    """With every 15x15 cell finished, the default cells are the 28x28 ones, NEWS at K = 56
+    first, then the rest of the K in {14, 28, 56} sweep at 100 epochs."""
+    for cell in paper_cells.CELLS:
+        if cell.size == 15:
+            (tmp_path / cell.name).mkdir()
+            (tmp_path / cell.name / "summary.json").write_text(
+                json.dumps({"epochs_done": cell.epochs, "diverged": False}))
+    # a 28x28 cell a budget stopped after 3 epochs stays queued; one done is not
+    for name, done in (("vin-news-k14-f5-m28", 3), ("gppn-news-k14-f11-m28", 100)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(
+            json.dumps({"epochs_done": done, "diverged": False}))
+    cells = gpu_check.unfinished_cells(str(tmp_path))
+    assert [c.name for c in cells[:2]] == ["vin-news-k56-f5-m28", "gppn-news-k56-f11-m28"]
+    assert {(c.model, c.mechanism, c.k) for c in cells} == {
+        (m, mech, k) for m in ("vin", "gppn") for mech in ("news", "moore", "diffdrive")
+        for k in (14, 28, 56)} - {("gppn", "news", 14)}
+    assert all(c.size == 28 and c.epochs == 100 for c in cells)

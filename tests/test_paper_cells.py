@@ -3,14 +3,17 @@ land, and the report shows them beside the paper's numbers."""
 
 import dataclasses
 import json
+import os
 
 import jax
+import numpy as np
 import pytest
 
 from experiments import paper_cells as pc
 from experiments import report
 from jgppn.analysis import reproduce as rp
 from jgppn.train.training import HParams
+from jgppn.worlds.data import build_dataset
 
 
 def test_cells_run_at_the_papers_settings():
@@ -29,7 +32,8 @@ def test_cells_run_at_the_papers_settings():
             assert (cell.epochs, cell.lr, cell.mechanism) == (30, 1e-3, "news")
         else:
             assert (config.planner.l_h, config.planner.l_q) == (150, 600)
-    first = {(c.model, c.mechanism): (c.k, c.f) for c in pc.CELLS if c.lr == 1e-3}
+    first = {(c.model, c.mechanism): (c.k, c.f) for c in pc.CELLS
+             if c.lr == 1e-3 and c.size == 15}
     for mech in ("news", "moore", "diffdrive"):  # Table 6's GPPN cells at the best (K, F)
         assert first["gppn", mech] == rp.paper_best_kf(tables, "gppn", mech)
     assert pc.CELLS[0].name == "gppn-news-k20-f11"
@@ -45,7 +49,8 @@ def test_cells_run_at_the_papers_settings():
     table4 = tables["table:2d-varying-train-size"]["settings"]["train_val_test"]
     for cell in pc.CELLS:  # every dataset is one of Table 4's, with its splits
         assert "/".join(f"{n // 1000}k" for n in cell.sizes) == table4[f"{cell.train // 1000}k"]
-        assert pc.dataset_file(cell).startswith(f"{cell.mechanism}_15x15_{cell.train}_") or (
+        side = f"{cell.size}x{cell.size}"
+        assert pc.dataset_file(cell).startswith(f"{cell.mechanism}_{side}_{cell.train}_") or (
             cell.data == "authors")
     sizes = {c.name: c.sizes for c in pc.CELLS if c.train != pc.TRAIN}
     assert sizes == {"vin-news-k20-f5-n10k": (10000, 2000, 2000),
@@ -61,6 +66,101 @@ def test_cells_run_at_the_papers_settings():
             assert (cell.mechanism, cell.k, cell.f, cell.epochs) == ("news", 20, 11, 8)
 
 
+# every cell's name before maze sizes other than 15 existed: run directories and
+# results_cpu/paper-cells/ are named by them
+NAMES_BEFORE_SIZES = (
+    "gppn-news-k20-f11", "vin-news-k20-f5", "gppn-moore-k30-f9", "gppn-diffdrive-k30-f9",
+    "vin-news-k20-f5-seed1", "vin-news-k20-f5-seed2", "vin-news-k20-f5-authorsdata",
+    "vin-news-k20-f5-lr0.005", "vin-news-k20-f5-lr0.01", "vin-news-k5-f5", "vin-news-k10-f5",
+    "hypervin-news-k20-f3-lh75-lq300", "vin-moore-k30-f5", "vin-diffdrive-k30-f3",
+    "gppn-diffdrive-k30-f9-e30", "gppn-news-k20-f11-seed1", "gppn-news-k20-f11-seed2",
+    "gppn-news-k20-f11-lr0.005", "gppn-news-k20-f11-lr0.01", "vin-news-k20-f3-lh75-lq300",
+    "gppn-news-k20-f11-lh75-lq300", "hypervin-news-k20-f3-seed1-lh75-lq300",
+    "hypervin-news-k20-f3-seed2-lh75-lq300", "vin-news-k20-f5-n10k", "gppn-news-k20-f11-n10k",
+    "vin-news-k20-f5-n100k", "gppn-news-k20-f11-n100k", "vin-news-k10-f9")
+
+
+def test_the_earlier_cells_keep_their_names_and_dataset_files():
+    names = [c.name for c in pc.CELLS]
+    assert [n for n in names if n in NAMES_BEFORE_SIZES] == list(NAMES_BEFORE_SIZES)
+    assert all(pc.CELLS_BY_NAME[n].size == 15 for n in NAMES_BEFORE_SIZES)
+    assert pc.dataset_file(pc.CELLS_BY_NAME["gppn-news-k20-f11"]) == \
+        "news_15x15_25000_5000_5000_seed0.npz"
+    assert pc.dataset_file(pc.CELLS_BY_NAME["vin-news-k20-f5-n10k"]) == \
+        "news_15x15_10000_2000_2000_seed0.npz"
+    assert pc.dataset_file(pc.CELLS_BY_NAME["vin-news-k20-f5-authorsdata"]) == \
+        "authors_news_15x15_25000_5000_5000_seed0.npz"
+    # every cell that results_cpu/paper-cells/ holds is one of CELLS, under the same name
+    published = [n for n in os.listdir(os.path.join(os.path.dirname(__file__), "..",
+                                                    "results_cpu", "paper-cells"))
+                 if not n.startswith(".")]
+    assert published and set(published) <= set(pc.CELLS_BY_NAME)
+
+
+def test_gppn_for_30_epochs_on_every_kernel():
+    """GPPN's Table 6 cells again for the paper's 30 epochs (fresh runs: tag e30)."""
+    for name in ("gppn-news-k20-f11", "gppn-moore-k30-f9", "gppn-diffdrive-k30-f9"):
+        short, longer = pc.CELLS_BY_NAME[name], pc.CELLS_BY_NAME[name + "-e30"]
+        assert (short.epochs, longer.epochs, longer.train_config().epochs) == (8, 30, 30)
+        assert dataclasses.replace(longer, epochs=8, tag="", why="") == dataclasses.replace(
+            short, why="")
+        assert pc.dataset_file(longer) == pc.dataset_file(short)
+
+
+def test_the_28x28_cells_follow_the_maze_size_table():
+    tables = rp.load_paper_tables()
+    settings = tables["table:2d-varying-maze-size"]["settings"]
+    big = [c for c in pc.CELLS if c.size != 15]
+    assert {c.size for c in big} == {28}
+    # its sweep: both models, every kernel, each K of the table's sweep once, at the model's
+    # best F at 15x15 (Table 2's bold cell), 25k/5k/5k, lr 1e-3, the table's 100 epochs
+    assert sorted((c.model, c.mechanism, c.k) for c in big) == sorted(
+        (m, mech, k) for m in ("vin", "gppn") for mech in ("news", "moore", "diffdrive")
+        for k in settings["K_sweep"]["28"])
+    for cell in big:
+        assert cell.f == rp.paper_best_kf(tables, cell.model, cell.mechanism)[1]
+        assert (cell.epochs, cell.sizes, cell.lr, cell.seed, cell.data) == (
+            settings["epochs"]["28"], (25000, 5000, 5000), 1e-3, 0, "jgppn")
+        assert (cell.l_h, cell.l_q, cell.tag) == (150, 600, "")
+        assert cell.name == f"{cell.model}-{cell.mechanism}-k{cell.k}-f{cell.f}-m28"
+        assert pc.dataset_file(cell) == f"{cell.mechanism}_28x28_25000_5000_5000_seed0.npz"
+    names = [c.name for c in pc.CELLS]
+    # NEWS at K = 56 (the appendix figure's K at m = 28) before the 15x15 cells the issue
+    # does not name; the rest of the sweep last, NEWS first
+    assert names.index("vin-news-k56-f5-m28") < names.index("vin-news-k20-f5-n100k")
+    assert names.index("gppn-news-k56-f11-m28") < names.index("vin-news-k20-f5-n100k")
+    rest = [c for c in big if c.k != 56 or c.mechanism != "news"]
+    assert list(pc.CELLS[-len(rest):]) == rest
+    assert [c.mechanism for c in rest][:4] == ["news"] * 4
+    assert pc.Cell("vin", "news", 20, 5, 30, "", train=10000, size=28).name == \
+        "vin-news-k20-f5-n10k-m28"
+
+
+@pytest.mark.parametrize("size", [4, 15.0, True, "28"])
+def test_a_bad_maze_size_is_named(size):
+    with pytest.raises(ValueError, match=f"size={size!r}: a maze side is an integer >= 5"):
+        pc.Cell("vin", "news", 20, 5, 30, "", size=size)
+
+
+def test_a_28x28_cell_builds_and_reloads_its_own_size(tmp_path, monkeypatch):
+    """dataset_for builds a cell's dataset at the cell's side and reloads the file at it."""
+    calls = []
+
+    def fake_build(seed, mechanism, size, *counts, progress):
+        calls.append((seed, mechanism, size, counts))
+        return build_dataset(seed, mechanism, size, 8, 4, 4, progress=False)
+
+    monkeypatch.setattr(pc, "build_dataset", fake_build)
+    cell = pc.CELLS_BY_NAME["vin-news-k56-f5-m28"]
+    dataset, path = pc.dataset_for(cell, str(tmp_path), progress=False)
+    assert calls == [(0, "news", 28, (25000, 5000, 5000))]
+    assert path == str(tmp_path / "news_28x28_25000_5000_5000_seed0.npz")
+    assert dataset.size == 28 and dataset.train.mazes.shape[-2:] == (28, 28)
+    again, _ = pc.dataset_for(cell, str(tmp_path), progress=False)
+    assert len(calls) == 1 and again.size == 28
+    np.testing.assert_array_equal(again.train.mazes, dataset.train.mazes)
+
+
 def test_unknown_cell_is_named(capsys):
     assert pc.main(["--cells", "gppn-news-k99-f1"]) == 2
     assert "unknown cells ['gppn-news-k99-f1']" in capsys.readouterr().err
@@ -68,12 +168,12 @@ def test_unknown_cell_is_named(capsys):
 
 def _fake_cell(root, name, planner, epochs, curve, summary=None, lr=1e-3, seed=0,
                data="/somewhere/news_15x15_25000_5000_5000_seed0.npz", config_extra=None,
-               cpu_seconds=None):
+               cpu_seconds=None, size=15):
     run = root / "run" / name
     run.mkdir(parents=True)
     config = {"planner": planner, "epochs": epochs, **(config_extra or {})}
     record = {"config": config, "hparams": {
-        "learning_rate": lr}, "mechanism": planner["mechanism"], "size": 15, "seed": seed,
+        "learning_rate": lr}, "mechanism": planner["mechanism"], "size": size, "seed": seed,
         "data": data}
     (run / "config.json").write_text(json.dumps(record))
     timing = {"wall_seconds": 1800.0} if cpu_seconds is None else {
@@ -228,6 +328,50 @@ def test_cells_at_table_4s_sizes_are_set_beside_table_4(tmp_path):
     assert pc.train_size_of("/d/news_15x15_100000_10000_10000_seed0.npz") == 100000
     assert pc.train_size_of("/d/authors_moore_15x15_10000_2000_2000_seed3.npz") == 10000
     assert pc.train_size_of(None) == 25000
+
+
+def test_28x28_cells_are_set_beside_the_maze_size_table(tmp_path):
+    vin = {"model": "vin", "mechanism": "news", "k": 56, "f": 5}
+    gppn = {"model": "gppn", "mechanism": "news", "k": 56, "f": 11}
+    curve = [0.6, 0.8, 0.91, 0.96]
+    for name, planner, summary in (
+            ("vin-news-k56-f5-m28", vin, {"test_opt": 0.9, "test_suc": 0.91,
+                                          "epochs_done": 100, "diverged": False}),
+            # a time budget stopped it after 4 of its 100 epochs: a summary of the 4
+            ("gppn-news-k56-f11-m28", gppn, {"test_opt": 0.95, "test_suc": 0.96,
+                                             "epochs_done": 4, "diverged": False}),
+            ("gppn-news-k14-f11-m28", {**gppn, "k": 14}, None),
+            ("gppn-news-k56-f9-m28", {**gppn, "f": 9}, None)):  # not the best F at 15x15
+        cell = pc.Cell(planner["model"], "news", planner["k"], planner["f"], 100, "", size=28)
+        assert cell.name == name
+        done = summary["epochs_done"] if summary else len(curve)
+        _fake_cell(tmp_path, name, planner, 100, (curve + [0.96] * 96)[:done], summary,
+                   size=28, data="/d/" + pc.dataset_file(cell))
+    text = report.paper_cells_section(str(tmp_path / "results"))
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and "cell" not in line}
+    # the maze-size table at m = 28: VIN NEWS 93.0, GPPN NEWS 98.3 (the best of its K sweep);
+    # no Table 6 epochs (15x15 only), not Table 2's numbers
+    assert rows["vin-news-k56-f5-m28"][0] == "done 100/100"
+    assert rows["vin-news-k56-f5-m28"][5:] == ["90.0 / 91.0", "93.0", "1 (--)", "2 (--)",
+                                              "3 (--)", "4 (--)"]
+    assert rows["gppn-news-k56-f11-m28"][0] == "4 of 100 epochs"
+    assert rows["gppn-news-k56-f11-m28"][5:7] == ["95.0 / 96.0", "98.3"]
+    assert rows["gppn-news-k14-f11-m28"][0] == "running 4/100"
+    assert rows["gppn-news-k14-f11-m28"][6] == "98.3"
+    assert rows["gppn-news-k56-f9-m28"][6] == "--"
+    assert "-m28: 28x28" in text
+    results = str(tmp_path / "results")
+    assert pc.is_finished(pc.CELLS_BY_NAME["vin-news-k56-f5-m28"], results)
+    assert not pc.is_finished(pc.CELLS_BY_NAME["gppn-news-k56-f11-m28"], results)
+    assert pc.progress_of(pc.CELLS_BY_NAME["gppn-news-k56-f11-m28"], results)[0] == "4/100"
+
+
+def test_cut_short_by_epochs_done():
+    assert pc.cut_short({"epochs_done": 4, "diverged": False}, 100)
+    assert not pc.cut_short({"epochs_done": 100, "diverged": False}, 100)
+    assert not pc.cut_short({"epochs_done": 4, "diverged": True}, 100)  # it ended there
+    assert not pc.cut_short({"test_opt": 0.9}, 100)  # written before epochs_done was
 
 
 def test_a_size_outside_table_4_is_named():

@@ -9,6 +9,7 @@ import pytest
 
 from experiments import evaluate as evaluate_cli
 from experiments import train as train_cli
+from jgppn.io import checkpoint
 from jgppn.io.checkpoint import CheckpointError
 from jgppn.models import PlannerConfig, make_planner
 from jgppn.train.run import RunError, fit, restore_best_params
@@ -129,8 +130,27 @@ def test_micro_batch_size_is_a_divisor():
         TrainConfig(micro_batch=-1)
 
 
+# history entries that time the epoch, the only ones a resumed run may differ in
+CLOCK_FIELDS = ("wall_seconds", "cpu_seconds", "train_mazes_per_second")
+
+
+def checkpointed_states(run_dir, data, hparams):
+    """{epoch: TrainState} of every checkpoint a run directory keeps (the last two epochs)."""
+    template = jit_init_state(CONFIG, jax.random.key(0), check_hparams(hparams), data.train)
+    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    try:
+        return {step: checkpoint.restore(mgr, template, step) for step in mgr.all_steps()}
+    finally:
+        mgr.close()
+
+
 @SHARES_HISTORY
-def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tmp_path):
+def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, data, history, tmp_path):
+    """The driver reproduces the pure run; a run killed after epoch 2 and resumed ends
+    bit-for-bit where the uninterrupted one does: every leaf of the checkpointed state
+    (parameters, selected parameters, optimizer state, PRNG key) at epochs 2 and 3, the
+    selected parameters read back from the run directory, and the history rows but for their
+    timings."""
     full = fit(CONFIG, dataset, 0, tmp_path / "full", HParams(learning_rate=3e-3),
                progress=False)
     rows = [json.loads(line) for line in open(tmp_path / "full" / "history.jsonl")]
@@ -140,7 +160,7 @@ def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tm
 
     with pytest.raises(Killed):
         fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
-            progress=False, on_epoch=kill_after(1))
+            progress=False, on_epoch=kill_after(2))
     assert not os.path.exists(tmp_path / "killed" / "summary.json")
     with pytest.raises(RunError, match="already holds a run"):
         fit(CONFIG, dataset, 0, tmp_path / "killed", HParams(learning_rate=3e-3),
@@ -158,8 +178,35 @@ def test_driver_matches_pure_train_and_resumes_after_a_kill(dataset, history, tm
                   progress=False, resume=True)
     for name in ("best_epoch", "test_opt", "test_suc", "best_val_opt", "epochs_done"):
         assert resumed[name] == full[name], name
-    epochs = [json.loads(line)["epoch"] for line in open(tmp_path / "killed" / "history.jsonl")]
-    assert epochs == [1, 2, 3]
+    resumed_rows = [json.loads(line) for line in open(tmp_path / "killed" / "history.jsonl")]
+    assert [r["epoch"] for r in resumed_rows] == [1, 2, 3]
+    untimed = [{k: v for k, v in r.items() if k not in CLOCK_FIELDS} for r in rows]
+    assert [{k: v for k, v in r.items() if k not in CLOCK_FIELDS}
+            for r in resumed_rows] == untimed
+    assert {k: v for k, v in resumed.items() if k not in ("compile_seconds",
+            "train_mazes_per_second")} == {
+        k: v for k, v in full.items() if k not in ("compile_seconds", "train_mazes_per_second")}
+
+    hparams = HParams(learning_rate=3e-3)
+    states = checkpointed_states(tmp_path / "full", data, hparams)
+    states_resumed = checkpointed_states(tmp_path / "killed", data, hparams)
+    assert sorted(states) == sorted(states_resumed) == [2, 3]
+    for step, state in states.items():
+        again = states_resumed[step]
+        assert int(again.epoch) == step
+        assert jax.tree.structure(state) == jax.tree.structure(again)
+        for (path, a), b in zip(jax.tree.leaves_with_path(state), jax.tree.leaves(again),
+                                strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b)), (step, jax.tree_util.keystr(path))
+    assert not np.array_equal(np.asarray(jax.tree.leaves(states[2].params)[0]),
+                              np.asarray(jax.tree.leaves(states[3].params)[0]))
+    record = json.loads((tmp_path / "full" / "config.json").read_text())
+    best, best_epoch = restore_best_params(tmp_path / "full", CONFIG, record, data.train)
+    best_again, best_epoch_again = restore_best_params(tmp_path / "killed", CONFIG, record,
+                                                       data.train)
+    assert best_epoch == best_epoch_again == full["best_epoch"]
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
+                 best, best_again)
 
 
 def test_cli_train_evaluate_and_errors(dataset, tmp_path, capsys):
