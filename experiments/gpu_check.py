@@ -28,6 +28,13 @@ JAX, flax, optax and orbax (tqdm and matplotlib optional), and measures, in this
    leaves; its sweeps resume from ``--runs-dir``, its tables go to ``--out/<device-name>/
    symplan/`` (the dry run: the ``smoke`` preset).
 
+6. ``long_horizon``: DT-VIN's long-horizon study (:mod:`experiments.studies.long_horizon`,
+   the ``paper`` preset: VIN, GPPN and DT-VIN, 3 vmapped seeds each, remat -1, DT-VIN with
+   the highway loss) at 35x35 (K 30/100/300/600) and then 100x100 (up to K 5000), one epoch
+   of every cell at a time, for what the budget leaves; its sweeps resume from
+   ``--runs-dir``, its bucket tables go to ``--out/<device-name>/long-horizon/`` (the dry
+   run: the ``smoke`` preset, one depth, one seed, one epoch).
+
 Results go to ``--out/<device-name>/check.json`` and ``check.md``, rewritten after every row,
 so a killed run still leaves what it measured; each cell's ``config.json``, ``history.jsonl``,
 ``device.json`` and (once it finishes) ``summary.json`` go to
@@ -402,6 +409,37 @@ def check_symplan(rec: Recorder, dry_run: bool, budget: Budget, out_dir: str,
                                                               strict=True)}})
 
 
+def check_long_horizon(rec: Recorder, dry_run: bool, budget: Budget, out_dir: str,
+                       runs_dir: str) -> None:
+    """The long-horizon study at each of its sizes (:mod:`experiments.studies.long_horizon`),
+    advanced one epoch of every (planner, K) cell at a time while the budget holds a minute
+    more; the bucket table and a row per size."""
+    from experiments.studies import long_horizon
+
+    preset = "smoke" if dry_run else "paper"
+    protocol = long_horizon.PRESETS[preset]
+    if dry_run:  # one depth, one seed, one epoch: the path from training to the table
+        size = protocol.sizes[0]
+        protocol = dataclasses.replace(protocol, epochs=1, seeds=1,
+                                       depths=((size, protocol.ks(size)[:1]),))
+    data_dir = os.path.join(runs_dir, "data")
+    for size in protocol.sizes:
+        root = os.path.join(runs_dir, "long-horizon", preset, f"m{size}")
+        for epoch in range(1, protocol.epochs + 1):
+            if budget.left() < 60:
+                break
+            long_horizon.train_cells(protocol, size, root, data_dir, epoch, progress=False,
+                                     stop=lambda: budget.left() < 60)
+        text = long_horizon.write_table(protocol, preset, size, root, data_dir)
+        os.makedirs(os.path.join(out_dir, "long-horizon"), exist_ok=True)
+        with atomic_open(os.path.join(out_dir, "long-horizon", f"m{size}.md"), "w") as handle:
+            handle.write(text)
+        done = {long_horizon.cell_name(m, k): long_horizon.epochs_done(protocol, m, k, size, root)
+                for m, k in long_horizon.cells(protocol, size)}
+        rec.add("long_horizon", {"size": size, **{name: f"{n}/{protocol.epochs}" if n else "--"
+                                                  for name, n in done.items()}})
+
+
 def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:
     """A timer that, after ``seconds``, marks the results as stopped and ends the process with
     exit code 3: a step that overruns its estimate (a slow compile) cannot spend the budget."""
@@ -454,10 +492,10 @@ def main(argv=None) -> int:
     if budget_s <= 0:
         parser.error(f"--budget-s must be positive, got {budget_s}")
     skip = {s for s in args.skip.split(",") if s}
-    unknown = skip - {"train", "sweep", "paper_run", "symplan"}
+    unknown = skip - {"train", "sweep", "paper_run", "symplan", "long_horizon"}
     if unknown:
         parser.error(f"--skip: unknown sections {sorted(unknown)} (train, sweep, paper_run, "
-                     "symplan)")
+                     "symplan, long_horizon)")
     if not args.dry_run and jax.default_backend() == "cpu":
         print("note: no accelerator found; measuring the CPU at the paper's sizes",
               file=sys.stderr)
@@ -480,6 +518,9 @@ def main(argv=None) -> int:
         check_paper_run(rec, sizes, budget, out_dir, os.path.join(args.runs_dir, name), cells)
     if "symplan" not in skip:
         check_symplan(rec, args.dry_run, budget, out_dir, os.path.join(args.runs_dir, name))
+    if "long_horizon" not in skip:
+        check_long_horizon(rec, args.dry_run, budget, out_dir,
+                           os.path.join(args.runs_dir, name))
     timer.cancel()
     rec.finish("finished")
     print(markdown(rec.data))

@@ -31,8 +31,9 @@ def _setup(mechanism, size, num, seed):
 
 
 def _python_bands(mechanism, mazes, goals, actions, edges):
-    """Per band: states, path-optimal and first-action-optimal counts by explicit rollouts."""
-    counts = np.zeros((3, len(edges)), dtype=np.int64)
+    """Per band: states, path-optimal, first-action-optimal and path-success counts by
+    explicit rollouts."""
+    counts = np.zeros((4, len(edges)), dtype=np.int64)
     for maze, goal, acts in zip(mazes, goals, actions, strict=True):
         goal = tuple(int(g) for g in goal)
         dist = bfs_distances(mechanism, maze, goal)
@@ -43,7 +44,9 @@ def _python_bands(mechanism, mazes, goals, actions, edges):
             if band is None:
                 continue
             counts[0, band] += 1
-            counts[1, band] += rollout_distance(mechanism, maze, goal, acts, state) == d
+            steps = rollout_distance(mechanism, maze, goal, acts, state)
+            counts[1, band] += steps == d
+            counts[3, band] += steps >= 0
             nxt = step(mechanism, maze, state, int(acts[state]))
             counts[2, band] += dist[nxt] == d - 1
     return counts
@@ -59,7 +62,9 @@ def test_distance_bands_equal_python_rollouts(mechanism, size, edges):
     np.testing.assert_array_equal(got["states"], expected[0])
     np.testing.assert_array_equal(got["path_optimal"], expected[1])
     np.testing.assert_array_equal(got["action_optimal"], expected[2])
+    np.testing.assert_array_equal(got["path_success"], expected[3])
     assert (expected[1] < expected[0]).any()  # the perturbed policy errs somewhere
+    assert (expected[3] < expected[0]).any()  # and fails to arrive somewhere
 
 
 def _python_spearman(x, y):

@@ -8,8 +8,9 @@ between ``v^K`` and ``-d`` says whether that map orders the states by nearness t
 (+1), reversed (-1) or not at all (0).
 
 - :func:`distance_bands`: per band of distances, the states, how many of them the policy's
-  path reaches the goal in exactly ``d`` steps (%Opt restricted to the band: the same test as
-  :mod:`jgppn.worlds.metrics`) and how many take an optimal first action;
+  path reaches the goal at all (%Suc restricted to the band) and in exactly ``d`` steps (%Opt
+  restricted to the band: the same tests as :mod:`jgppn.worlds.metrics`), and how many take
+  an optimal first action;
 - :func:`value_rank_correlation`: per maze, Spearman's rank correlation of a value map with
   ``-d``;
 - :func:`diagnose`: both for a planner's parameters on a split (``jgppn evaluate
@@ -78,12 +79,12 @@ def distance_bands(mechanism: str | Mechanism, mazes, goal_maps, actions, distan
                    edges: Sequence[int] = DEFAULT_EDGES) -> dict:
     """Counts per distance band of a policy's states, each int64 [len(edges)]:
 
-    ``{"states", "path_optimal", "action_optimal"}``: the states in the band, those whose
-    path under ``actions`` reaches the goal in exactly their optimal distance, and those whose
-    action at the state is an optimal one. ``mazes`` [N, S, S], ``goal_maps`` [N, O, S, S],
-    ``actions`` int [N, O, S, S] (e.g. :func:`jgppn.worlds.metrics.actions_from_logits`),
-    ``distances`` the optimal distances [N, O, S, S]
-    (:func:`jgppn.worlds.planning.optimal_distances`).
+    ``{"states", "path_success", "path_optimal", "action_optimal"}``: the states in the band,
+    those whose path under ``actions`` reaches the goal, those whose path reaches it in exactly
+    their optimal distance, and those whose action at the state is an optimal one.
+    ``mazes`` [N, S, S], ``goal_maps`` [N, O, S, S], ``actions`` int [N, O, S, S] (e.g.
+    :func:`jgppn.worlds.metrics.actions_from_logits`), ``distances`` the optimal distances
+    [N, O, S, S] (:func:`jgppn.worlds.planning.optimal_distances`).
     """
     mech = get_mechanism(mechanism)
     edges = check_edges(edges)
@@ -99,7 +100,9 @@ def distance_bands(mechanism: str | Mechanism, mazes, goal_maps, actions, distan
     def per_band(flags):
         return np.bincount(band[flags & (band >= 0)], minlength=nb).astype(np.int64)
 
+    big = unreachable_distance(mech.num_orientations, distances.shape[-1])
     return {"states": per_band(counted),
+            "path_success": per_band(counted & (achieved < big)),
             "path_optimal": per_band(counted & (achieved == distances)),
             "action_optimal": per_band(counted & first_optimal)}
 
