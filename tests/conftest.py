@@ -48,7 +48,7 @@ def _fast_compile_flags() -> None:
 def _session_compile_cache() -> None:
     if os.environ.get("JGPPN_TEST_COMPILE_CACHE", "") == "0":
         return
-    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the user's, or this session's (a worker)
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the user's, or this pytest run's (a worker)
         return
     cache_dir = tempfile.mkdtemp(prefix="jgppn-test-xla-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = cache_dir
