@@ -39,7 +39,7 @@ from jgppn.train.training import cross_entropy
 GPPN_FILE = os.path.join("jgppn", "models", "gppn.py")
 FUSED_FILE = os.path.join("jgppn", "models", "gppn_fused.py")
 FUSED_MODULE = "jgppn.models.gppn_fused"
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 class ABError(ValueError):
