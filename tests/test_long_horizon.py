@@ -78,7 +78,7 @@ def test_table_of_a_fake_result_by_hand():
                  [[10, 4, *z], [10, 4, *z]]),
             _row("dtvin", 30, 10, 10, [0.6, 0.6], [[5, 2, *z], [5, 2, *z]],
                  [[5, 2, *z], [5, 2, *z]])]
-    text = lh.table_markdown(protocol, "cpu", 35, rows)
+    text = lh.table_markdown(protocol, "cpu", 35, rows, pending=[("gppn", 600)])
     success, optimal = text.split("## %Success")[1].split("## %Optimal")
     # VIN K 30 success: 90 and 70 -> 80.0 ± 14.1; 25 and 100 -> 62.5 ± 53.0; all 10/14 and
     # 11/14 -> 75.0 ± 5.1; empty buckets "--"
@@ -88,6 +88,7 @@ def test_table_of_a_fake_result_by_hand():
     assert ("| VIN | 30 | 1 of 10 epochs | 70.0 ± 14.1 | 25.0 ± 35.4 | -- | -- | -- | -- | "
             "57.1 ± 0.0 |") in optimal
     assert "| DT-VIN | 30 | 10 | 50.0 ± 0.0 | 50.0 ± 0.0 |" in success  # finished: no "of"
+    assert success.count("| GPPN | 600 | 0 of 10 epochs | -- | -- | -- | -- | -- | -- | -- |") == 1
     assert "Start states per bucket: 1-10: 10 | 11-30: 4 | 31-60: 0" in text
     # VIN's best validation %Optimal is at K 100 (mean 0.85 against 0.6)
     assert "VIN K 100, DT-VIN K 30." in text

@@ -303,8 +303,10 @@ def best_depths(rows: list[dict]) -> dict[str, int]:
     return {model: k for model, (_, k) in best.items()}
 
 
-def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict]) -> str:
-    """The two bucket tables (%Success, %Optimal) of the evaluated cells ``rows``."""
+def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict],
+                   pending=()) -> str:
+    """The two bucket tables (%Success, %Optimal) of the evaluated cells ``rows``; the
+    (planner, K) cells in ``pending``, not begun, as rows of "0 of E epochs"."""
     edges = bucket_edges(size)
     names = bucket_names(edges)
     highway = ", ".join(NAMES[m] for m in protocol.highway) or "none"
@@ -329,6 +331,9 @@ def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict])
             lines.append(f"| {NAMES[row['model']]} | {row['k']} | {_epochs_label(row)} | "
                          + " | ".join(_pm(cells_[:, b]) for b in range(cells_.shape[1]))
                          + " |")
+        for model, k in pending:
+            lines.append(f"| {NAMES[model]} | {k} | 0 of {protocol.epochs} epochs | "
+                         + " | ".join(["--"] * (len(names) + 1)) + " |")
         lines.append("")
     if rows:
         best = best_depths(rows)
@@ -374,15 +379,21 @@ def write_table(protocol: Protocol, preset: str, size: int, root: str,
                 data_dir: str = "data") -> str:
     """Evaluate every begun cell, then write ``table.md``, ``table.json`` and
     ``success_by_length.png`` under ``root``; the markdown."""
-    rows = [r for r in (evaluate_cell(protocol, m, k, size, root, data_dir)
-                        for m, k in cells(protocol, size)) if r]
-    text = table_markdown(protocol, preset, size, rows)
+    rows, pending = [], []
+    for model, k in cells(protocol, size):
+        row = evaluate_cell(protocol, model, k, size, root, data_dir)
+        if row:
+            rows.append(row)
+        else:
+            pending.append((model, k))
+    text = table_markdown(protocol, preset, size, rows, pending)
     os.makedirs(root, exist_ok=True)
     with atomic_open(os.path.join(root, "table.md"), "w") as handle:
         handle.write(text)
     write_json(os.path.join(root, "table.json"),
                {"preset": preset, "size": size, "protocol": dataclasses.asdict(protocol),
-                "buckets": bucket_names(bucket_edges(size)), "cells": rows})
+                "buckets": bucket_names(bucket_edges(size)), "cells": rows,
+                "not_begun": [cell_name(m, k) for m, k in pending]})
     if rows:
         plot_buckets(os.path.join(root, "success_by_length.png"), rows, size,
                      f"Long horizons, {size}x{size} ({preset} preset): test %Success by "
