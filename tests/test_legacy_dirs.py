@@ -65,7 +65,9 @@ def assert_same_history(got: list[dict], want: list[dict], names) -> None:
 
 # PlannerConfig fields added after these directories were written: their records read them
 # as the defaults, the behaviour the directories were trained with.
-LATER_PLANNER_FIELDS = {"hyper_kernel": 3}
+LATER_PLANNER_FIELDS = {"hyper_kernel": 3, "group": "d4", "equivariant_head": False}
+# TrainConfig fields added after the format-1 records (2D training only)
+LATER_TRAIN_FIELDS = {"highway_loss": False, "highway_interval": 10}
 
 
 def with_later_fields(config_record: dict, *path: str) -> dict:
@@ -93,8 +95,8 @@ def test_2d_records_read_as_format_1():
     assert config == TrainConfig(planner=PlannerConfig(model="vin", k=3, f=3, l_h=4, l_q=4),
                                  epochs=2, batch_size=8, eval_batch_size=16)
     assert HParams(**record["hparams"]) == HParams(learning_rate=3e-3)
-    assert config_to_dict(config_from_dict(record["config"])) == with_later_fields(
-        record["config"], "planner")
+    assert config_to_dict(config_from_dict(record["config"])) == {
+        **with_later_fields(record["config"], "planner"), **LATER_TRAIN_FIELDS}
 
 
 def test_2d_finished_run_restores_its_best_parameters():

@@ -155,11 +155,18 @@ def test_every_config_field_is_a_setting():
     """Each TrainConfig / PlannerConfig field that is not an axis reads and writes in base."""
     changed = {"remat": 1, "impl": "conv", "unroll": 2, "dtype": "bfloat16",
                "gppn_gate": "full", "epochs": 3, "batch_size": 8, "optimizer": "sgd",
-               "mask_walls": True, "eval_batch_size": 16, "micro_batch": 2, "hyper_kernel": 1}
+               "mask_walls": True, "eval_batch_size": 16, "micro_batch": 2, "hyper_kernel": 1,
+               "group": "c4", "highway_loss": True, "highway_interval": 5}
     planner_fields = {f.name for f in dataclasses.fields(PlannerConfig)}
     fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"planner"}
     fields |= planner_fields - set(sweep_spec.PLANNER_AXES)
-    assert fields == set(changed)  # a field added to the configs: add a value here
+    # a field added to the configs: add a value here (equivariant_head needs a symmetric
+    # model, so it is checked on its own below)
+    assert fields == set(changed) | {"equivariant_head"}
+    head = SweepSpec.from_dict({"base": {"planner": {"model": "symvin",
+                                                    "equivariant_head": True}}})
+    assert head.train_config(head.groups()[0]).planner.equivariant_head is True
+    assert SweepSpec.from_dict(json.loads(json.dumps(head.to_dict()))) == head
     for name, value in changed.items():
         where = {"planner": {name: value}} if name in planner_fields else {name: value}
         spec = SweepSpec.from_dict({"base": where})

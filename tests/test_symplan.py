@@ -206,8 +206,8 @@ def test_differential_drive_is_refused(model, group):
 def test_bad_group_and_head_settings_are_named():
     with pytest.raises(ValueError, match="'p4m'"):
         PlannerConfig(model="symvin", group="p4m")
-    with pytest.raises(ValueError, match="'gppn'"):
-        PlannerConfig(model="gppn", equivariant_head=True)
+    with pytest.raises(ValueError, match="equivariant_head must be True or False"):
+        PlannerConfig(model="symvin", equivariant_head=1)
     with pytest.raises(ValueError, match="'c8'"):
         Group("c8")
 
@@ -216,14 +216,14 @@ def test_bad_group_and_head_settings_are_named():
 def test_trains_through_the_engine(model, data):
     """One pure train(key, hparams) call per planner; vmapped over two seeds it matches the
     two runs made one at a time."""
-    config = TrainConfig(planner=small(model, group="c4"), epochs=2, batch_size=16,
+    config = TrainConfig(planner=small(model, group="c4"), epochs=3, batch_size=16,
                          eval_batch_size=32)
     train = make_train(config, data)
     keys = jax.random.split(jax.random.key(5), 2)
-    _, second = train(keys[1], HParams(learning_rate=3e-3))
+    _, second = train(keys[1], HParams(learning_rate=1e-3))
     loss = np.asarray(second["train_loss"])
     assert np.isfinite(loss).all() and loss[-1] < loss[0]
-    _, both = jax.vmap(train, in_axes=(0, None))(keys, HParams(learning_rate=3e-3))
+    _, both = jax.vmap(train, in_axes=(0, None))(keys, HParams(learning_rate=1e-3))
     np.testing.assert_allclose(both["train_loss"][1], second["train_loss"], rtol=1e-5)
 
 

@@ -44,7 +44,9 @@ class PlannerConfig:
     - ``group``: the symmetry of SymVIN/SymGPPN, "d4" (quarter-turns and mirrors, order 8) or
       "c4" (quarter-turns, order 4); other planners ignore it.
     - ``equivariant_head``: SymVIN/SymGPPN's readout; False (SymPlan's default) a plain 1×1
-      conv, True an exactly equivariant one (:func:`jgppn.models.groups.action_pooling`).
+      conv, True an exactly equivariant one (:func:`jgppn.models.groups.action_pooling`);
+      other planners ignore it, as they ignore ``group`` (so that a sweep over models can set
+      both in its base).
       Symmetric planners need a position-only mechanism (news, moore): differential drive's
       heading is not a field the grid's symmetries act on.
     - ``hyper_kernel``: odd receptive field of the Hyper-VIN hypernetwork's first convolution
@@ -124,9 +126,6 @@ class PlannerConfig:
         if not isinstance(self.equivariant_head, bool):
             raise ValueError(f"equivariant_head must be True or False, got "
                              f"{self.equivariant_head!r}")
-        if self.equivariant_head and self.model not in SYMMETRIC_MODELS:
-            raise ValueError(f"equivariant_head=True is a readout of {SYMMETRIC_MODELS}, not of "
-                             f"model {self.model!r}")
         if self.model in SYMMETRIC_MODELS and self.num_orientations != 1:
             mirror = " (mirroring is not a symmetry of it)" if self.group == "d4" else ""
             raise ValueError(f"model {self.model!r} (group {self.group!r}) cannot plan with "
