@@ -75,3 +75,14 @@ def dataset():
 @pytest.fixture(scope="module")
 def data(dataset):
     return prepare_data(dataset)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's in-memory caches of compiled programs after each test module: a worker
+    runs hundreds of modules' programs, and keeping all of them grows its memory for the
+    whole run (the persistent compilation cache on disk still serves a later recompile)."""
+    yield
+    import jax
+
+    jax.clear_caches()
