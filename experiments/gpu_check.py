@@ -382,62 +382,66 @@ def _train_cell(rec: Recorder, sizes: Sizes, budget: Budget, out_dir: str, runs_
     return walls
 
 
+def _advance_study(rec: Recorder, section: str, folder: str, preset: str, protocol,
+                   budget: Budget, out_dir: str, runs_dir: str, train, table, done) -> None:
+    """Advance a staged study one epoch of every cell at a time, at each of the protocol's
+    sizes, while the budget holds a minute more; its table and a row per size. ``train``,
+    ``table(size, root)`` and ``done(size, root) -> {cell: epochs}`` are the study's."""
+    data_dir = os.path.join(runs_dir, "data")
+    for size in protocol.sizes:
+        root = os.path.join(runs_dir, folder, preset, f"m{size}")
+        for epoch in range(1, protocol.epochs + 1):
+            if budget.left() < 60:
+                break
+            train(protocol, size, root, data_dir, epoch, progress=False,
+                  stop=lambda: budget.left() < 60)
+        text = table(size, root)
+        os.makedirs(os.path.join(out_dir, folder), exist_ok=True)
+        with atomic_open(os.path.join(out_dir, folder, f"m{size}.md"), "w") as handle:
+            handle.write(text)
+        rec.add(section, {"size": size, **{name: f"{n}/{protocol.epochs}" if n else "--"
+                                           for name, n in done(size, root).items()}})
+
+
 def check_symplan(rec: Recorder, dry_run: bool, budget: Budget, out_dir: str,
                   runs_dir: str) -> None:
-    """SymPlan's table at each of its sizes (:mod:`experiments.studies.symplan`), advanced one
-    epoch of every planner at a time while the budget holds a minute more; a row per size."""
+    """SymPlan's table at each of its sizes (:mod:`experiments.studies.symplan`)."""
     from experiments.studies import symplan
 
     preset = "smoke" if dry_run else "paper"
     protocol = symplan.PRESETS[preset]
-    if dry_run:  # one epoch: the path from training to the table, quickly
-        protocol = dataclasses.replace(protocol, epochs=1, seeds=1)
-    for size in protocol.sizes:
-        root = os.path.join(runs_dir, "symplan", preset, f"m{size}")
-        for epoch in range(1, protocol.epochs + 1):
-            if budget.left() < 60:
-                break
-            symplan.train_planners(protocol, size, root, os.path.join(runs_dir, "data"),
-                                   epoch, progress=False, stop=lambda: budget.left() < 60)
-        text = symplan.write_table(protocol, preset, size, root)
-        os.makedirs(os.path.join(out_dir, "symplan"), exist_ok=True)
-        with atomic_open(os.path.join(out_dir, "symplan", f"m{size}.md"), "w") as handle:
-            handle.write(text)
-        statuses = [symplan.planner_status(protocol, m, size, root) for m in symplan.PLANNERS]
-        rec.add("symplan", {"size": size, **{m: (f"{st['epochs']}/{st['of']}" if st else "--")
-                                             for m, st in zip(symplan.PLANNERS, statuses,
-                                                              strict=True)}})
+    if dry_run:  # one planner, one seed, one epoch: the path from training to the table
+        protocol = dataclasses.replace(protocol, epochs=1, seeds=1, planners=("symgppn",))
+
+    def done(size, root):
+        statuses = [symplan.planner_status(protocol, m, size, root) for m in protocol.planners]
+        return {m: st["epochs"] if st else 0
+                for m, st in zip(protocol.planners, statuses, strict=True)}
+
+    _advance_study(rec, "symplan", "symplan", preset, protocol, budget, out_dir, runs_dir,
+                   symplan.train_planners,
+                   lambda size, root: symplan.write_table(protocol, preset, size, root), done)
 
 
 def check_long_horizon(rec: Recorder, dry_run: bool, budget: Budget, out_dir: str,
                        runs_dir: str) -> None:
     """The long-horizon study at each of its sizes (:mod:`experiments.studies.long_horizon`),
-    advanced one epoch of every (planner, K) cell at a time while the budget holds a minute
-    more; the bucket table and a row per size."""
-    from experiments.studies import long_horizon
+    with the bucket table."""
+    from experiments.studies import long_horizon as lh
 
     preset = "smoke" if dry_run else "paper"
-    protocol = long_horizon.PRESETS[preset]
-    if dry_run:  # one depth, one seed, one epoch: the path from training to the table
+    protocol = lh.PRESETS[preset]
+    if dry_run:  # one planner, depth, seed and epoch: the path from training to the table
         size = protocol.sizes[0]
-        protocol = dataclasses.replace(protocol, epochs=1, seeds=1,
+        protocol = dataclasses.replace(protocol, epochs=1, seeds=1, planners=("dtvin",),
                                        depths=((size, protocol.ks(size)[:1]),))
     data_dir = os.path.join(runs_dir, "data")
-    for size in protocol.sizes:
-        root = os.path.join(runs_dir, "long-horizon", preset, f"m{size}")
-        for epoch in range(1, protocol.epochs + 1):
-            if budget.left() < 60:
-                break
-            long_horizon.train_cells(protocol, size, root, data_dir, epoch, progress=False,
-                                     stop=lambda: budget.left() < 60)
-        text = long_horizon.write_table(protocol, preset, size, root, data_dir)
-        os.makedirs(os.path.join(out_dir, "long-horizon"), exist_ok=True)
-        with atomic_open(os.path.join(out_dir, "long-horizon", f"m{size}.md"), "w") as handle:
-            handle.write(text)
-        done = {long_horizon.cell_name(m, k): long_horizon.epochs_done(protocol, m, k, size, root)
-                for m, k in long_horizon.cells(protocol, size)}
-        rec.add("long_horizon", {"size": size, **{name: f"{n}/{protocol.epochs}" if n else "--"
-                                                  for name, n in done.items()}})
+    _advance_study(rec, "long_horizon", "long-horizon", preset, protocol, budget, out_dir,
+                   runs_dir, lh.train_cells,
+                   lambda size, root: lh.write_table(protocol, preset, size, root, data_dir),
+                   lambda size, root: {lh.cell_name(m, k): lh.epochs_done(protocol, m, k, size,
+                                                                          root)
+                                       for m, k in lh.cells(protocol, size)})
 
 
 def start_hard_stop(rec: Recorder, seconds: float, out_dir: str) -> threading.Timer:

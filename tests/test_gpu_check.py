@@ -68,15 +68,15 @@ def test_dry_run_measures_every_section(dry_run):
         assert config["config"]["optimizer"] == "rmsprop"
         assert config["hparams"]["learning_rate"] == pytest.approx(cell.lr)
     assert not (out_dir / "paper-cells" / DRY_CELLS[2]).exists()
-    (symplan,) = sections["symplan"]  # SymPlan's planners, each trained to its last epoch
-    assert symplan == {"size": 7, "vin": "1/1", "gppn": "1/1", "convgppn": "1/1",
-                       "symvin": "1/1", "symgppn": "1/1"}
+    # the staged studies, one planner each (every planner trains in their own tests)
+    (symplan,) = sections["symplan"]  # SymGPPN trained to its last epoch
+    assert symplan == {"size": 7, "symgppn": "1/1"}
     assert "| SymGPPN | 1 | test |" in (out_dir / "symplan" / "m7.md").read_text()
     (long_horizon,) = sections["long_horizon"]  # the smoke preset's first depth, one epoch
-    assert long_horizon == {"size": 9, "vin-k4": "1/1", "gppn-k4": "1/1", "dtvin-k4": "1/1"}
+    assert long_horizon == {"size": 9, "dtvin-k4": "1/1"}
     table = (out_dir / "long-horizon" / "m9.md").read_text()
-    for name in ("VIN", "GPPN", "DT-VIN"):  # finished: no "of", a bucket table row each
-        assert table.count(f"| {name} | 4 | 1 | ") == 2  # %Success and %Optimal
+    # finished: no "of", a bucket table row for %Success and one for %Optimal
+    assert table.count("| DT-VIN | 4 | 1 | ") == 2
     text = (out_dir / "check.md").read_text()
     assert "## train" in text and "## sweep" in text and "## paper_run" in text
 

@@ -60,6 +60,11 @@ def unrolled_sum(cfg, params, mazes, goals, actions, lengths, every):
 
 
 @functools.partial(jax.jit, static_argnums=(0, 5), compiler_options=FAST_COMPILE)
+def highway_forward(module, params, mazes, goals, hw_arrays, every):
+    return module.apply({"params": params}, mazes, goals, highway=Highway(*hw_arrays, every))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5), compiler_options=FAST_COMPILE)
 def highway_and_grads(module, params, mazes, goals, hw_arrays, every):
     def term(p):
         logits, h = module.apply({"params": p}, mazes, goals,
@@ -78,7 +83,8 @@ CASES = [(7, 3, (("custom", 0), ("conv", 0), ("autodiff", 2), ("reference", 0)))
 
 @pytest.mark.parametrize("name", list(PLANNERS))
 def test_in_scan_sum_matches_the_unrolled_sum(batch, name):
-    """The logits on the highway path are the plain ones."""
+    """Every form's in-scan sum equals the unrolled one, and its logits on the highway path
+    are the plain reference planner's (gradients: the next test)."""
     _, mazes, goals, actions, lengths = batch
     hw = (jnp.asarray(actions), jnp.asarray(lengths))
     for k, every, forms in CASES:
@@ -86,13 +92,14 @@ def test_in_scan_sum_matches_the_unrolled_sum(batch, name):
         params = init(make_planner(cfg), mazes, goals)
         want = unrolled_sum(cfg, params, mazes, goals, actions, lengths, every)
         assert want > 0
+        plain = jax.jit(make_planner(dataclasses.replace(cfg, impl="reference")).apply,
+                        compiler_options=FAST_COMPILE)({"params": params}, mazes, goals)
         for impl, remat in forms:
             module = make_planner(dataclasses.replace(cfg, impl=impl, remat=remat))
-            got, logits, _ = highway_and_grads(module, params, mazes, goals, hw, every)
+            logits, got = highway_forward(module, params, mazes, goals, hw, every)
             np.testing.assert_allclose(float(got), want, rtol=1e-5, err_msg=f"{impl} {remat}")
-            plain = jax.jit(module.apply, compiler_options=FAST_COMPILE)({"params": params},
-                                                                          mazes, goals)
-            np.testing.assert_allclose(logits, plain, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(logits, plain, rtol=1e-5, atol=1e-5,
+                                       err_msg=f"{impl} {remat}")
 
 
 @pytest.mark.parametrize("name", list(PLANNERS))

@@ -286,6 +286,45 @@ def test_resume_continues_a_killed_group_and_skips_finished_ones(spec, dataset, 
     assert again.rows == resumed.rows
 
 
+def test_staged_cells_equal_one_uninterrupted_sweep(spec, dataset, swept, tmp_path):
+    """A study advanced one epoch per call (staged.train_cells) ends where the uninterrupted
+    sweep does; a call at a budget already reached trains nothing; the restored selected
+    parameters are stacked over the group's runs."""
+    from jgppn.io.checkpoint import CheckpointError
+    from jgppn.sweeps import staged
+    from jgppn.sweeps.sweep import restore_group_params
+
+    datasets = {("news", 7): dataset}
+    out = str(tmp_path / "cell")
+    gdir = staged.group_dir(out, spec)
+    with pytest.raises(CheckpointError, match="no checkpoints folder"):
+        restore_group_params(gdir)
+    real = sweep_lib.run_sweep
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs["resume"])
+        return real(*args, datasets=datasets, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(staged, "run_sweep", counted)
+        staged.train_cells([(spec, out)], spec.base.epochs, until_epoch=1, progress=False)
+        assert staged.epochs_done(gdir) == 1 and not staged.finished(gdir)
+        staged.train_cells([(spec, out)], spec.base.epochs, until_epoch=1, progress=False)
+        assert calls == [False]  # already at its budget: not run again
+        staged.train_cells([(spec, out)], spec.base.epochs, stop=lambda: False, progress=False)
+        assert calls == [False, True] and staged.finished(gdir)
+        staged.train_cells([(spec, out)], spec.base.epochs, progress=False)
+        assert calls == [False, True]  # finished: passed over
+    rows = [json.loads(line) for line in open(os.path.join(out, "results.jsonl"))]
+    for got, want in zip(rows, swept[1].rows, strict=True):
+        for name in (*NUMERIC, "best_epoch", "diverged", "seed", "learning_rate"):
+            assert got[name] == pytest.approx(want[name], rel=1e-6, abs=1e-7), name
+    params = restore_group_params(gdir)
+    assert {leaf.shape[0] for leaf in jax.tree.leaves(params)} == {len(rows)}
+    assert staged.epochs_label(1, 30) == "1 of 30 epochs" and staged.epochs_label(30, 30) == "30"
+
+
 def test_group_and_rows_from_before_spl_resume_and_summarise(spec, dataset, swept, tmp_path):
     """A group killed after epoch 1 whose history rows lack SPL (written before it existed)
     resumes to the same rows; that epoch's SPL reads back as NaN. Results rows without SPL

@@ -29,6 +29,7 @@ import os
 import sys
 
 from jgppn.analysis import reproduce as rp
+from jgppn.sweeps.sweep import restore_group_params
 
 TESTS = {"smoke": ((9,), 8), "cpu": ((17, 33), 200), "paper": ((28, 49, 99), 1000)}
 
@@ -40,19 +41,6 @@ def plan(preset, tables):
     note = f"{base.note} Tested on {[f'{m}x{m}' for m in sizes]} mazes, {n} each."
     return rp.Plan(specs, note, {**base.settings, "mechanisms": ["news"],
                                  "test_sizes": list(sizes), "test_mazes": n})
-
-
-def _params(group_dir: str):
-    """The selected parameters (stacked over runs) of a finished sweep group."""
-    import logging
-
-    from jgppn.io import checkpoint
-
-    logging.getLogger("absl").setLevel(logging.ERROR)
-    mgr = checkpoint.manager(os.path.join(group_dir, "checkpoints"))
-    state = mgr.restore(mgr.latest_step())
-    mgr.close()
-    return state["best_params"]
 
 
 def run(plan, preset, sweep_root, **kwargs):
@@ -84,7 +72,7 @@ def run(plan, preset, sweep_root, **kwargs):
                     results = read_json(path)
                 else:
                     if params is None:
-                        params = _params(gdir)
+                        params = restore_group_params(gdir)
                     data_spec = spec.replace(sizes=[m], train_size=spec.batch_size,
                                              valid_size=1,
                                              test_size=plan.settings["test_mazes"])

@@ -40,7 +40,6 @@ list). ``cpu``: what a 2-core CPU can advance: 35x35 (100x100 at K 100 and 1000 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -48,9 +47,11 @@ import sys
 
 import numpy as np
 
+from experiments.studies.staged_cli import parse_study, study_parser, train_stage
 from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
-from jgppn.sweeps.sweep import run_sweep
+from jgppn.sweeps import staged
+from jgppn.sweeps.sweep import restore_group_params
 from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec
 from jgppn.train.training import TrainConfig
 
@@ -91,6 +92,7 @@ class Protocol:
     l_q: int = 10
     remat: int = -1
     highway: tuple[str, ...] = ("dtvin",)  # planners trained with the highway loss
+    planners: tuple[str, ...] = PLANNERS  # the study's planners, in training order
     highway_interval: int = 10
     eval_batch_size: int = 32
 
@@ -147,22 +149,17 @@ def spec_for(protocol: Protocol, model: str, k: int, size: int, data_dir: str) -
 
 def cells(protocol: Protocol, size: int) -> list[tuple[str, int]]:
     """(planner, K) in training order: depth by depth, every planner at each."""
-    return [(model, k) for k in protocol.ks(size) for model in PLANNERS]
+    return [(model, k) for k in protocol.ks(size) for model in protocol.planners]
 
 
 def _group_dir(protocol: Protocol, model: str, k: int, size: int, root: str) -> str:
-    spec = spec_for(protocol, model, k, size, "data")
-    return os.path.join(root, cell_name(model, k), "groups", spec.groups()[0].name)
+    return staged.group_dir(os.path.join(root, cell_name(model, k)),
+                            spec_for(protocol, model, k, size, "data"))
 
 
 def epochs_done(protocol: Protocol, model: str, k: int, size: int, root: str) -> int:
     """The epochs a cell has trained (0 before it starts)."""
-    history = os.path.join(_group_dir(protocol, model, k, size, root), "history.jsonl")
-    return len(read_jsonl(history)) if os.path.exists(history) else 0
-
-
-class _Pause(Exception):
-    """Raised from the epoch hook to stop a cell at ``--until-epoch`` (it resumes)."""
+    return staged.epochs_done(_group_dir(protocol, model, k, size, root))
 
 
 def train_cells(protocol: Protocol, size: int, root: str, data_dir: str,
@@ -170,26 +167,10 @@ def train_cells(protocol: Protocol, size: int, root: str, data_dir: str,
                 stop=None) -> None:
     """Train (or continue) every cell up to ``until_epoch`` (None: to the end). ``stop()``,
     if given, is asked after every epoch: True pauses the study there (a time budget)."""
-    def pause(group, epoch, row):
-        if epoch < protocol.epochs and ((until_epoch is not None and epoch >= until_epoch)
-                                        or (stop is not None and stop())):
-            raise _Pause
-
-    for model, k in cells(protocol, size):
-        spec = spec_for(protocol, model, k, size, data_dir)
-        out = os.path.join(root, cell_name(model, k))
-        gdir = _group_dir(protocol, model, k, size, root)
-        done = epochs_done(protocol, model, k, size, root)
-        if os.path.exists(os.path.join(gdir, "result.json")) or (
-                until_epoch is not None and until_epoch <= done < protocol.epochs):
-            continue  # finished, or already at this budget
-        if stop is not None and stop():
-            return
-        try:
-            run_sweep(spec, out, resume=os.path.exists(os.path.join(out, "spec.json")),
-                      chunk=chunk, progress=progress, on_epoch=pause)
-        except _Pause:
-            pass
+    staged.train_cells(((spec_for(protocol, model, k, size, data_dir),
+                         os.path.join(root, cell_name(model, k)))
+                        for model, k in cells(protocol, size)),
+                       protocol.epochs, until_epoch, stop, chunk, progress)
 
 
 def bucket_counts(mazes, goal_maps, actions, distances, edges) -> dict:
@@ -203,19 +184,6 @@ def bucket_counts(mazes, goal_maps, actions, distances, edges) -> dict:
             "optimal": counts["path_optimal"]}
 
 
-def _selected_params(group_dir: str):
-    """The selected parameters (stacked over runs) at the group's latest checkpoint."""
-    import logging
-
-    from jgppn.io import checkpoint
-
-    logging.getLogger("absl").setLevel(logging.ERROR)
-    mgr = checkpoint.manager(os.path.join(group_dir, "checkpoints"))
-    state = mgr.restore(mgr.latest_step())
-    mgr.close()
-    return state["best_params"]
-
-
 def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
                   data_dir: str) -> dict | None:
     """How far a cell got, its validation curve and the test split's bucket counts per seed
@@ -227,7 +195,7 @@ def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
     history = read_jsonl(history_path)
     epochs = history[-1]["epoch"]
     status = {"model": model, "k": k, "epochs": epochs, "of": protocol.epochs,
-              "finished": os.path.exists(os.path.join(gdir, "result.json")),
+              "finished": staged.finished(gdir),
               "best_val_opt": [float(max(r["val_opt"][i] for r in history))
                                for i in range(len(history[-1]["val_opt"]))],
               "train_hours": sum(r.get("wall_seconds", 0.0) for r in history) / 3600}
@@ -247,7 +215,7 @@ def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
     config = spec.train_config(spec.groups()[0]).planner
     net = make_planner(config)
     forward = jax.jit(lambda p, m, g: actions_from_logits(net.apply({"params": p}, m, g)))
-    params = _selected_params(gdir)
+    params = restore_group_params(gdir)
     edges = bucket_edges(size)
     per_seed = []
     for i in range(len(status["best_val_opt"])):
@@ -287,9 +255,7 @@ def _pm(values) -> str:
 
 
 def _epochs_label(cell: dict) -> str:
-    if cell["finished"] or cell["epochs"] >= cell["of"]:
-        return f"{cell['epochs']}"
-    return f"{cell['epochs']} of {cell['of']} epochs"
+    return staged.epochs_label(cell["epochs"], cell["epochs"] if cell["finished"] else cell["of"])
 
 
 def best_depths(rows: list[dict]) -> dict[str, int]:
@@ -402,34 +368,19 @@ def write_table(protocol: Protocol, preset: str, size: int, root: str,
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m experiments.studies.long_horizon",
-                                     description=__doc__.split("\n")[0])
-    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
-    parser.add_argument("--size", type=int, help="maze size (default: the preset's first)")
-    parser.add_argument("--until-epoch", type=int, help="stop every cell after this epoch")
-    parser.add_argument("--out", default="results_cpu")
-    parser.add_argument("--data-dir", default="data")
-    parser.add_argument("--chunk", default="auto", help="runs at once per device")
-    parser.add_argument("--table-only", action="store_true", help="only write the table")
-    parser.add_argument("--quiet", action="store_true")
-    args = parser.parse_args(argv)
+    parser = study_parser("python -m experiments.studies.long_horizon",
+                          __doc__.split("\n")[0], PRESETS)
+    args = parse_study(parser, argv)
     protocol = PRESETS[args.preset]
     size = args.size or protocol.sizes[0]
     if size not in protocol.sizes:
         parser.error(f"--size {size}: the {args.preset} preset has sizes {protocol.sizes}")
-    if args.until_epoch is not None and args.until_epoch < 1:
-        parser.error(f"--until-epoch {args.until_epoch}: give an epoch >= 1")
     root = os.path.join(args.out, "long-horizon", args.preset, f"m{size}")
-    if not args.table_only:
-        chunk = args.chunk if args.chunk in ("auto", "all") else int(args.chunk)
-        try:
-            train_cells(protocol, size, root, args.data_dir, args.until_epoch, chunk,
-                        not args.quiet)
-        except ValueError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-    print(write_table(protocol, args.preset, size, root, args.data_dir))
-    return 0
+    code = train_stage(lambda: train_cells(protocol, size, root, args.data_dir, args.until_epoch,
+                                           args.chunk, not args.quiet), args)
+    if code == 0:
+        print(write_table(protocol, args.preset, size, root, args.data_dir))
+    return code
 
 
 if __name__ == "__main__":

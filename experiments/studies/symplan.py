@@ -38,7 +38,6 @@ so that a 2-core CPU can train all five; ``smoke``: 7×7, seconds, for the tests
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -46,9 +45,11 @@ import sys
 
 import numpy as np
 
+from experiments.studies.staged_cli import parse_study, study_parser, train_stage
 from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
-from jgppn.sweeps.sweep import run_sweep
+from jgppn.sweeps import staged
+from jgppn.sweeps.sweep import restore_group_params
 from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec
 from jgppn.train.training import TrainConfig
 
@@ -85,6 +86,7 @@ class Protocol:
     sizes: tuple[int, ...] = (15, 28, 50)
     test_mazes: int = 1000  # per size in the generalisation test
     eval_batch_size: int = 100
+    planners: tuple[str, ...] = PLANNERS  # the table's planners, in training order
 
     def kernel(self, size: int) -> int:
         """F at maze side ``size``: SymPlan's 3/5/5 for 15/28/50, 5 above 15 otherwise."""
@@ -124,38 +126,15 @@ def spec_for(protocol: Protocol, model: str, size: int, data_dir: str) -> SweepS
                                    test_size=protocol.test_size, dir=data_dir))
 
 
-class _Pause(Exception):
-    """Raised from the epoch hook to stop a planner at ``--until-epoch`` (it resumes)."""
-
-
 def train_planners(protocol: Protocol, size: int, root: str, data_dir: str,
                    until_epoch: int | None, chunk="auto", progress: bool = True,
                    stop=None) -> None:
     """Train (or continue) every planner up to ``until_epoch`` (None: to the end).
     ``stop()``, if given, is asked after every epoch: True pauses the study there (the
     device check's time budget)."""
-    def pause(group, epoch, row):
-        if epoch < protocol.epochs and ((until_epoch is not None and epoch >= until_epoch)
-                                        or (stop is not None and stop())):
-            raise _Pause
-
-    for model in PLANNERS:
-        spec = spec_for(protocol, model, size, data_dir)
-        out = os.path.join(root, model)
-        group_dir = os.path.join(out, "groups", spec.groups()[0].name)
-        history = os.path.join(group_dir, "history.jsonl")
-        done = len(read_jsonl(history)) if os.path.exists(history) else 0
-        if until_epoch is not None and done >= min(until_epoch, protocol.epochs) and not \
-                os.path.exists(os.path.join(group_dir, "result.json")) and \
-                done < protocol.epochs:
-            continue  # already at this budget
-        if stop is not None and stop():
-            return
-        try:
-            run_sweep(spec, out, resume=os.path.exists(os.path.join(out, "spec.json")),
-                      chunk=chunk, progress=progress, on_epoch=pause)
-        except _Pause:
-            pass
+    staged.train_cells(((spec_for(protocol, model, size, data_dir), os.path.join(root, model))
+                        for model in protocol.planners), protocol.epochs, until_epoch, stop, chunk,
+                       progress)
 
 
 def _mean_std(values) -> tuple[float, float | None]:
@@ -168,8 +147,7 @@ def _mean_std(values) -> tuple[float, float | None]:
 def planner_status(protocol: Protocol, model: str, size: int, root: str) -> dict | None:
     """How far a planner got and its metrics: test metrics once finished, else the latest
     epoch's validation metrics; None before its first epoch."""
-    spec = spec_for(protocol, model, size, "data")
-    group_dir = os.path.join(root, model, "groups", spec.groups()[0].name)
+    group_dir = staged.group_dir(os.path.join(root, model), spec_for(protocol, model, size, "data"))
     history_path = os.path.join(group_dir, "history.jsonl")
     if not os.path.exists(history_path):
         return None
@@ -210,8 +188,7 @@ def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict])
              "| planner | epochs | split | %Success | %Optimal | SymPlan test %Success |",
              "|---|---|---|---|---|---|"]
     for row in rows:
-        epochs = (f"{row['epochs']}" if row["epochs"] >= row["of"]
-                  else f"{row['epochs']} of {row['of']} epochs")
+        epochs = staged.epochs_label(row["epochs"], row["of"])
         paper = published.get(row["model"])
         lines.append(f"| {NAMES[row['model']]} | {epochs} | {row['split']} | {_pm(row['suc'])} "
                      f"| {_pm(row['opt'])} | {paper if paper is not None else '--'} |")
@@ -241,7 +218,7 @@ def plot_curves(path: str, rows: list[dict], title: str) -> None:
 
 
 def write_table(protocol: Protocol, preset: str, size: int, root: str) -> str:
-    rows = [s for s in (planner_status(protocol, m, size, root) for m in PLANNERS) if s]
+    rows = [s for s in (planner_status(protocol, m, size, root) for m in protocol.planners) if s]
     text = table_markdown(protocol, preset, size, rows)
     with atomic_open(os.path.join(root, "table.md"), "w") as handle:
         handle.write(text)
@@ -264,17 +241,16 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     fresh mazes of each test size, with K fixed and with K = √2·M; a table, cached per cell."""
     import jax
 
-    from experiments.paper.size_generalisation import _params
     from jgppn.sweeps.sweep import load_or_build_dataset
     from jgppn.train.training import jit_evaluate, split_arrays
 
     lines = [f"# Size generalisation: trained on {train_size}x{train_size}, "
              f"{protocol.test_mazes} fresh test mazes per size", "",
              "| planner | test size | K | %Success | %Optimal |", "|---|---|---|---|---|"]
-    for model in PLANNERS:
+    for model in protocol.planners:
         spec = spec_for(protocol, model, train_size, data_dir)
         group = spec.groups()[0]
-        gdir = os.path.join(root, model, "groups", group.name)
+        gdir = staged.group_dir(os.path.join(root, model), spec)
         if not os.path.exists(os.path.join(gdir, "checkpoints")):
             continue
         params = None
@@ -284,7 +260,7 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
                 if os.path.exists(path):
                     results = read_json(path)
                 else:
-                    params = _params(gdir) if params is None else params
+                    params = restore_group_params(gdir) if params is None else params
                     data_spec = dataclasses.replace(spec.data, size=m,
                                                     train_size=protocol.batch_size,
                                                     valid_size=1,
@@ -310,40 +286,26 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m experiments.studies.symplan",
-                                     description=__doc__.split("\n")[0])
-    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
-    parser.add_argument("--size", type=int, help="maze size (default: the preset's first)")
-    parser.add_argument("--until-epoch", type=int, help="stop every planner after this epoch")
-    parser.add_argument("--out", default="results_cpu")
-    parser.add_argument("--data-dir", default="data")
-    parser.add_argument("--chunk", default="auto", help="runs at once per device")
+    parser = study_parser("python -m experiments.studies.symplan", __doc__.split("\n")[0],
+                          PRESETS)
     parser.add_argument("--generalise", action="store_true",
                         help="test the trained planners at 15/28/49/99 instead of training")
-    parser.add_argument("--table-only", action="store_true", help="only write the table")
-    parser.add_argument("--quiet", action="store_true")
-    args = parser.parse_args(argv)
+    args = parse_study(parser, argv)
     protocol = PRESETS[args.preset]
     size = args.size or protocol.sizes[0]
     if size < 5:
         parser.error(f"--size {size}: mazes are at least 5x5")
-    if args.until_epoch is not None and args.until_epoch < 1:
-        parser.error(f"--until-epoch {args.until_epoch}: give an epoch >= 1")
     root = os.path.join(args.out, "symplan", args.preset, f"m{size}")
     if args.generalise:
         sizes = (9, 11) if args.preset == "smoke" else (15, 28, 49, 99)
         print(generalise(protocol, size, sizes, root, args.data_dir))
         return 0
-    if not args.table_only:
-        chunk = args.chunk if args.chunk in ("auto", "all") else int(args.chunk)
-        try:
-            train_planners(protocol, size, root, args.data_dir, args.until_epoch, chunk,
-                           not args.quiet)
-        except ValueError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-    print(write_table(protocol, args.preset, size, root))
-    return 0
+    code = train_stage(lambda: train_planners(protocol, size, root, args.data_dir,
+                                              args.until_epoch, args.chunk, not args.quiet),
+                       args)
+    if code == 0:
+        print(write_table(protocol, args.preset, size, root))
+    return code
 
 
 if __name__ == "__main__":

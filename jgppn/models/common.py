@@ -261,6 +261,19 @@ def planner_inputs(mazes: Array, goal_maps: Array, num_orientations: int, dtype)
     return jnp.transpose(x, (0, 2, 3, 1))
 
 
+def reward_stem(mazes: Array, goal_maps: Array, num_orientations: int, l_h: int,
+                dtype) -> tuple[Array, Array]:
+    """VIN's, Hyper-VIN's and DT-VIN's stem, inside the calling module (parameters ``h`` and
+    ``r``): X = concat(maze, goal map) [B,S,S,O+1] and the reward map
+    R̄ = Conv1×1(Conv3×3(X) + b) [B,S,S,O] float32, no nonlinearity between the two convs
+    (run as one :func:`conv2d_pair`)."""
+    o = num_orientations
+    x = planner_inputs(mazes, goal_maps, o, dtype)
+    k_h, b_h = Conv(l_h, 3, o + 1, name="h").weights()
+    k_r, _ = Conv(o, 1, l_h, use_bias=False, name="r").weights()
+    return x, conv2d_pair(x, k_h, b_h, k_r, dtype)
+
+
 def to_logits(y: Array, num_actions: int, num_orientations: int) -> Array:
     """[B,S,S,A·O] (channel a·O + o) -> float32 logits [B,A,O,S,S]."""
     b, s1, s2, _ = y.shape

@@ -49,9 +49,8 @@ import jax.numpy as jnp
 from jgppn.models.common import (
     Conv,
     OptimisedPlannerBase,
-    conv2d_pair,
     dense,
-    planner_inputs,
+    reward_stem,
     to_logits,
 )
 from jgppn.models.config import module_impl
@@ -95,11 +94,9 @@ class DTVIN(OptimisedPlannerBase):
         module_impl(self.impl)  # validates; every form is this code
         if return_intermediates and highway is not None:
             raise ValueError("return_intermediates and highway cannot be combined")
-        x = planner_inputs(mazes, goal_maps, o, dt)
+        x, r = reward_stem(mazes, goal_maps, o, self.l_h, dt)
         grid = x.shape[:3]
-        k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
-        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
-        r = conv2d_pair(x, k_h, b_h, k_r, dt).reshape(-1, o)  # R [N,O] float32
+        r = r.reshape(-1, o)  # R [N,O] float32
         t = Conv(cq * taps, self.hyper_kernel, o + 1, dtype=dt, name="transition")(x)
         t = jax.nn.softmax(t.reshape(-1, cq, taps), axis=-1).astype(dt)  # T [N,C,taps]
 

@@ -40,10 +40,9 @@ import jax.numpy as jnp
 from jgppn.models.common import (
     Conv,
     OptimisedPlannerBase,
-    conv2d_pair,
     dense,
     fold_patches,
-    planner_inputs,
+    reward_stem,
     to_logits,
 )
 from jgppn.models.config import module_impl
@@ -152,11 +151,8 @@ class HyperVIN(OptimisedPlannerBase):
                  highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq, taps = self.l_q * o, f * f * o
-        x = planner_inputs(mazes, goal_maps, o, dt)
+        x, r = reward_stem(mazes, goal_maps, o, self.l_h, dt)
         grid = x.shape[:3]
-        k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
-        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
-        r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
 
         hyper = nn.relu(Conv(self.l_h, self.hyper_kernel, o + 1, dtype=dt,
                              name="hyper_hidden")(x))

@@ -105,8 +105,8 @@ def _with_highway(module: nn.Module, update, features, carry, in_features: int,
     return logits_of(carry), term
 
 
-def _reward_map(mazes, goal_maps, o: int, l_h: int, dt) -> tuple[Array, Array]:
-    """VIN's and Hyper-VIN's stem, inside the calling module: the input X [B,S,S,O+1] and
+def reward_map(mazes, goal_maps, o: int, l_h: int, dt) -> tuple[Array, Array]:
+    """VIN's, Hyper-VIN's and DT-VIN's stem, inside the calling module: the input X [B,S,S,O+1] and
     the reward map R̄ = Conv1×1(Conv3×3(X)) [B,S,S,O] (parameters ``h``, ``r``)."""
     x_in = planner_inputs(mazes, goal_maps, o, jnp.float32)
     stem = conv(x_in, *Conv(l_h, 3, o + 1, name="h").weights(), dtype=dt)
@@ -204,7 +204,7 @@ class ReferenceVIN(PlannerBase):
                  highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
-        x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
+        x_in, r = reward_map(mazes, goal_maps, o, self.l_h, dt)
         w_r = self.param("q", torch_init(o * f * f), (f, f, o, cq))  # W^R
         w_v = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq))  # W^V
         w_rv = jnp.concatenate([w_r, w_v], axis=2)  # [F,F,2O,l_q·O]
@@ -276,7 +276,7 @@ class ReferenceHyperVIN(PlannerBase):
                  highway: Highway | None = None):
         o, f, dt = self.num_orientations, self.f, self.dtype
         cq = self.l_q * o
-        x_in, r = _reward_map(mazes, goal_maps, o, self.l_h, dt)
+        x_in, r = reward_map(mazes, goal_maps, o, self.l_h, dt)
 
         hidden = conv(x_in, *Conv(self.l_h, self.hyper_kernel, o + 1,
                                   name="hyper_hidden").weights(), dtype=dt)

@@ -13,9 +13,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jgppn.models.common import Conv, PlannerBase, planner_inputs, to_logits
+from jgppn.models.common import Conv, PlannerBase, to_logits
 from jgppn.models.highway import Highway, check_every, layer_term
-from jgppn.models.reference import conv, value_max
+from jgppn.models.reference import conv, reward_map, value_max
 
 
 def window_sum(t, s):
@@ -47,9 +47,7 @@ class ReferenceDTVIN(PlannerBase):
                  highway: Highway | None = None):
         o, f, dt, a = self.num_orientations, self.f, self.dtype, self.num_actions
         cq = self.l_q * o
-        x = planner_inputs(mazes, goal_maps, o, jnp.float32)  # X [B,S,S,O+1]
-        stem = conv(x, *Conv(self.l_h, 3, o + 1, name="h").weights(), dtype=dt)
-        r = conv(stem, Conv(o, 1, self.l_h, use_bias=False, name="r").weights()[0], dtype=dt)
+        x, r = reward_map(mazes, goal_maps, o, self.l_h, dt)  # X [B,S,S,O+1], R̄ [B,S,S,O]
         k_t, b_t = Conv(cq * f * f * o, self.hyper_kernel, o + 1, name="transition").weights()
         logits_t = conv(x, k_t, b_t, dtype=dt)
         b, s1, s2, _ = logits_t.shape

@@ -28,9 +28,8 @@ from jgppn.models.common import (
     Conv,
     OptimisedPlannerBase,
     conv2d_lax,
-    conv2d_pair,
     dense,
-    planner_inputs,
+    reward_stem,
     to_logits,
     torch_init,
 )
@@ -94,11 +93,8 @@ class VIN(OptimisedPlannerBase):
     def __call__(self, mazes, goal_maps, return_intermediates: bool = False,
                  highway: Highway | None = None):
         o, f, cq, dt = self.num_orientations, self.f, self.l_q * self.num_orientations, self.dtype
-        x = planner_inputs(mazes, goal_maps, o, dt)
+        x, r = reward_stem(mazes, goal_maps, o, self.l_h, dt)
         grid = x.shape[:3]
-        k_h, b_h = Conv(self.l_h, 3, o + 1, name="h").weights()
-        k_r, _ = Conv(o, 1, self.l_h, use_bias=False, name="r").weights()
-        r = conv2d_pair(x, k_h, b_h, k_r, dt)  # Conv1x1(Conv3x3(x)): no nonlinearity between
         wq = self.param("q", torch_init(o * f * f), (f, f, o, cq)).astype(dt)
         w = self.param("w", nn.initializers.zeros_init(), (f, f, o, cq)).astype(dt)
 

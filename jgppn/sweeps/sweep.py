@@ -153,6 +153,27 @@ def load_or_build_dataset(spec: SweepSpec, mechanism: str, size: int,
     return dataset
 
 
+def restore_group_params(gdir: str | os.PathLike):
+    """The selected parameters of a sweep group (each run's best validation %Optimal so far)
+    at its latest checkpoint: a pytree whose leaves are stacked over the group's padded runs,
+    index ``i`` being run ``i`` of its ``group.json``. A ``CheckpointError`` naming the
+    folder if it has no checkpoint."""
+    import logging
+
+    logging.getLogger("absl").setLevel(logging.ERROR)  # orbax's restore notices
+    path = os.path.join(gdir, "checkpoints")
+    if not os.path.isdir(path):
+        raise checkpoint.CheckpointError(f"{gdir}: no checkpoints folder to restore from")
+    mgr = checkpoint.manager(path)
+    try:
+        step = checkpoint.latest_step(mgr)
+        if step is None:
+            raise checkpoint.CheckpointError(f"{gdir}: no checkpoint to restore")
+        return mgr.restore(step)["best_params"]
+    finally:
+        mgr.close()
+
+
 # ----------------------------------------------------------------------------- the driver
 
 @dataclasses.dataclass
