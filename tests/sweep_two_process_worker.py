@@ -13,7 +13,11 @@ import sys
 
 def main(argv) -> int:
     spec_path, data_path, out_dir, devices = argv[:4]
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={int(devices)}"
+    # the suite's flags (tests/conftest.py: fast compiles) stay; the device count is this one's
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split()
+            if not f.startswith("--xla_force_host_platform_device_count")]
+    os.environ["XLA_FLAGS"] = " ".join(
+        [*kept, f"--xla_force_host_platform_device_count={int(devices)}"])
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     import jax
 

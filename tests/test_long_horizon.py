@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from experiments.studies import long_horizon as lh
+from experiments.studies.staged_cli import parse_study, study_parser
 from jgppn.worlds.planning import optimal_distances
 
 
@@ -99,7 +100,15 @@ def test_protocol_names_a_size_it_lacks():
         lh.PRESETS["paper"].ks(50)
 
 
-@pytest.mark.parametrize("bad", [["--until-epoch", "0"], ["--size", "50"]])
+def test_budget_minutes_is_a_clock_started_at_parse():
+    parser = study_parser("prog", "a study", lh.PRESETS)
+    assert parse_study(parser, []).stop is None
+    assert parse_study(parser, ["--budget-minutes", "60"]).stop() is False
+    assert parse_study(parser, ["--budget-minutes", "1e-9"]).stop() is True
+
+
+@pytest.mark.parametrize("bad", [["--until-epoch", "0"], ["--size", "50"],
+                                 ["--budget-minutes", "0"], ["--budget-minutes", "nan"]])
 def test_bad_arguments_are_named(bad, capsys):
     with pytest.raises(SystemExit) as err:
         lh.main(["--preset", "smoke", *bad])

@@ -370,7 +370,6 @@ def test_four_devices_and_two_processes_match_one_device(spec, dataset, swept, t
     spec_path.write_text(json.dumps(spec.to_dict()))
     save_dataset(dataset, data_path)
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": ROOT}
-    env.pop("XLA_FLAGS", None)
     address = f"127.0.0.1:{_free_port()}"
     base = [sys.executable, WORKER, str(spec_path), str(data_path)]
     procs = {

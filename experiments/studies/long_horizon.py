@@ -10,8 +10,10 @@ stacked on a run axis, checkpointed after every epoch) in
 ``OUT/long-horizon/<preset>/m<size>/<planner>-k<K>/``, trained depth by depth (every planner
 at the smallest K first), with ``remat=-1`` (segments of round(√K) layers) and, for the
 planners the preset names, the adaptive highway loss (J = ``highway_interval``).
-``--until-epoch N`` stops every cell after epoch N (a rerun continues from there); the table
-labels a cell that has not finished "N of E epochs".
+``--until-epoch N`` stops every cell after epoch N (a rerun continues from there);
+``--budget-minutes M`` pauses the study at the first epoch end, or before the next cell,
+after M minutes (a budgeted run); the table labels a cell that has not finished "N of E
+epochs".
 
 **The table** (``table.md``, ``table.json``, ``success_by_length.png`` beside the cells):
 each cell's selected parameters (each run's best epoch by validation %Optimal, the sweep's
@@ -254,10 +256,6 @@ def _pm(values) -> str:
     return text + (f" ± {np.std(values, ddof=1):.1f}" if len(values) > 1 else "")
 
 
-def _epochs_label(cell: dict) -> str:
-    return staged.epochs_label(cell["epochs"], cell["epochs"] if cell["finished"] else cell["of"])
-
-
 def best_depths(rows: list[dict]) -> dict[str, int]:
     """Per planner, the K whose cell has the highest mean over seeds of each run's best
     validation %Optimal (DT-VIN's selection of the depth per method), among cells begun."""
@@ -294,7 +292,8 @@ def table_markdown(protocol: Protocol, preset: str, size: int, rows: list[dict],
         lines += [f"## {title} by shortest-path length", "", header, rule]
         for row in rows:
             cells_ = _fractions(row[key], row["states"])
-            lines.append(f"| {NAMES[row['model']]} | {row['k']} | {_epochs_label(row)} | "
+            epochs = staged.epochs_label(row["epochs"], row["of"], row["finished"])
+            lines.append(f"| {NAMES[row['model']]} | {row['k']} | {epochs} | "
                          + " | ".join(_pm(cells_[:, b]) for b in range(cells_.shape[1]))
                          + " |")
         for model, k in pending:
@@ -324,8 +323,9 @@ def plot_buckets(path: str, rows: list[dict], size: int, title: str) -> None:
             finite = np.isfinite(values)  # an empty bucket stays NaN (no point drawn)
             mean = np.where(finite.any(axis=0), np.where(finite, values, 0).sum(axis=0)
                             / np.maximum(finite.sum(axis=0), 1), np.nan)
+            epochs = staged.epochs_label(row["epochs"], row["of"], row["finished"])
             ax.plot(np.arange(len(names)), mean, marker="o",
-                    label=f"{NAMES[row['model']]} ({_epochs_label(row)})")
+                    label=f"{NAMES[row['model']]} ({epochs})")
         ax.set_xticks(np.arange(len(names)), names, rotation=45, fontsize=8)
         ax.set_ylim(-2, 102)
         ax.set_title(f"K = {k}", fontsize=10)
@@ -377,7 +377,7 @@ def main(argv=None) -> int:
         parser.error(f"--size {size}: the {args.preset} preset has sizes {protocol.sizes}")
     root = os.path.join(args.out, "long-horizon", args.preset, f"m{size}")
     code = train_stage(lambda: train_cells(protocol, size, root, args.data_dir, args.until_epoch,
-                                           args.chunk, not args.quiet), args)
+                                           args.chunk, not args.quiet, args.stop), args)
     if code == 0:
         print(write_table(protocol, args.preset, size, root, args.data_dir))
     return code

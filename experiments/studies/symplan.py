@@ -8,7 +8,8 @@ SymGPPN trained by one protocol, each over vmapped seeds, beside the published n
 Each planner is one sweep (:func:`jgppn.sweeps.sweep.run_sweep`: its seeds stacked on a run
 axis, checkpointed after every epoch) in ``OUT/symplan/<preset>/m<size>/<planner>/``.
 ``--until-epoch N`` stops every planner after epoch N (a rerun continues from there), so a
-CPU budget advances all five planners together; the table labels a planner that has not
+CPU budget advances all five planners together; ``--budget-minutes M`` pauses the study at
+the first epoch end after M minutes; the table labels a planner that has not
 finished "N of 30 epochs" and reports its validation metrics at its latest epoch. Then
 ``table.md`` / ``table.json`` and ``curves.png`` (validation %Success per epoch, mean over
 seeds) are written beside the planners' folders.
@@ -144,10 +145,16 @@ def _mean_std(values) -> tuple[float, float | None]:
     return float(np.mean(values)), (float(np.std(values, ddof=1)) if len(values) > 1 else None)
 
 
+def _group_dir(protocol: Protocol, model: str, size: int, root: str,
+               data_dir: str = "data") -> str:
+    """The sweep-group folder of one planner's cell (the data folder does not enter it)."""
+    return staged.group_dir(os.path.join(root, model), spec_for(protocol, model, size, data_dir))
+
+
 def planner_status(protocol: Protocol, model: str, size: int, root: str) -> dict | None:
     """How far a planner got and its metrics: test metrics once finished, else the latest
     epoch's validation metrics; None before its first epoch."""
-    group_dir = staged.group_dir(os.path.join(root, model), spec_for(protocol, model, size, "data"))
+    group_dir = _group_dir(protocol, model, size, root)
     history_path = os.path.join(group_dir, "history.jsonl")
     if not os.path.exists(history_path):
         return None
@@ -250,7 +257,7 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     for model in protocol.planners:
         spec = spec_for(protocol, model, train_size, data_dir)
         group = spec.groups()[0]
-        gdir = staged.group_dir(os.path.join(root, model), spec)
+        gdir = _group_dir(protocol, model, train_size, root, data_dir)
         if not os.path.exists(os.path.join(gdir, "checkpoints")):
             continue
         params = None
@@ -301,7 +308,8 @@ def main(argv=None) -> int:
         print(generalise(protocol, size, sizes, root, args.data_dir))
         return 0
     code = train_stage(lambda: train_planners(protocol, size, root, args.data_dir,
-                                              args.until_epoch, args.chunk, not args.quiet),
+                                              args.until_epoch, args.chunk, not args.quiet,
+                                              args.stop),
                        args)
     if code == 0:
         print(write_table(protocol, args.preset, size, root))

@@ -39,9 +39,10 @@ def finished(gdir: str) -> bool:
     return os.path.exists(os.path.join(gdir, "result.json"))
 
 
-def epochs_label(done: int, of: int) -> str:
-    """``"30"`` for a cell that has run all its epochs, ``"5 of 30 epochs"`` before."""
-    return f"{done}" if done >= of else f"{done} of {of} epochs"
+def epochs_label(done: int, of: int, finished: bool = False) -> str:
+    """``"30"`` for a cell that has run all its epochs (or ended early, ``finished``),
+    ``"5 of 30 epochs"`` before."""
+    return f"{done}" if finished or done >= of else f"{done} of {of} epochs"
 
 
 def train_cells(cells: Iterable[tuple[SweepSpec, str]], epochs: int,

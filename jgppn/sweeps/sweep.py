@@ -160,10 +160,12 @@ def restore_group_params(gdir: str | os.PathLike):
     folder if it has no checkpoint."""
     import logging
 
-    logging.getLogger("absl").setLevel(logging.ERROR)  # orbax's restore notices
     path = os.path.join(gdir, "checkpoints")
     if not os.path.isdir(path):
         raise checkpoint.CheckpointError(f"{gdir}: no checkpoints folder to restore from")
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.ERROR)  # orbax's restore notices, for this call only
     mgr = checkpoint.manager(path)
     try:
         step = checkpoint.latest_step(mgr)
@@ -172,6 +174,7 @@ def restore_group_params(gdir: str | os.PathLike):
         return mgr.restore(step)["best_params"]
     finally:
         mgr.close()
+        absl.setLevel(level)
 
 
 # ----------------------------------------------------------------------------- the driver
