@@ -2,6 +2,7 @@
 mazes, load without training code, and export/read round-trips a run's selected model."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -15,13 +16,45 @@ from jgppn.train.training import TrainConfig
 from jgppn.weights import pretrained_models as pt
 from jgppn.worlds.data import build_dataset
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-@pytest.mark.parametrize("name", pt.pretrained_names())
-def test_shipped_planner_scores_its_metadata_on_fresh_mazes(name):
-    info = pt.pretrained_info(name)
+
+RESCORE = """
+import json
+
+from jgppn.weights import pretrained_models as pt
+scores = {}
+for name in pt.pretrained_names():
+    fresh = pt.pretrained_info(name)["fresh_test"]
     config, params = pt.pretrained(name)
+    scores[name] = pt.fresh_test_scores(config, params, fresh["size"], fresh["mazes"],
+                                        fresh["seed"])
+print(json.dumps(scores))
+"""
+
+
+@pytest.fixture(scope="module")
+def rescored():
+    """Every shipped planner rescored by ``fresh_test_scores`` on its metadata's fresh mazes,
+    in one fresh interpreter that compiles at XLA's default optimisation: these 1000-maze
+    evaluations are bound by run time, which the suite's level 0 (tests/conftest.py) makes
+    slower than it saves in compiling."""
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if not f.startswith("--xla_backend_optimization_level")]
+    env = {**os.environ, "XLA_FLAGS": " ".join(flags), "JAX_PLATFORMS": "cpu",
+           "PYTHONPATH": ROOT}
+    out = subprocess.run([sys.executable, "-c", RESCORE], capture_output=True, text=True,
+                         timeout=600, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.xdist_group("pretrained-rescore")  # one worker, so one rescoring process
+@pytest.mark.parametrize("name", pt.pretrained_names())
+def test_shipped_planner_scores_its_metadata_on_fresh_mazes(name, rescored):
+    info = pt.pretrained_info(name)
     fresh = info["fresh_test"]
-    scores = pt.fresh_test_scores(config, params, fresh["size"], fresh["mazes"], fresh["seed"])
+    scores = rescored[name]
     for metric in ("opt", "suc", "spl"):  # within a point (fractions)
         assert abs(scores[metric] - fresh[metric]) <= 0.01, (metric, scores, fresh)
     assert info["label"] and info["trained"]["epochs_done"] >= 1
