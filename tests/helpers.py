@@ -1,6 +1,9 @@
-"""Pieces several test files share: stopping a run mid-way, and the planner flags' errors."""
+"""Pieces several test files share: stopping a run mid-way, the planner flags' errors, and
+the XLA flags a subprocess inherits."""
 
 from __future__ import annotations
+
+import os
 
 
 class Killed(Exception):
@@ -24,3 +27,10 @@ PLANNER_FLAG_ERRORS = [
     (["--k", "0"], "k must be an integer >= 1, got 0"),
     (["--f", "4"], "f must be odd"),
 ]
+
+
+def xla_flags_without(prefix: str, *extra: str) -> str:
+    """This process's ``XLA_FLAGS`` less every flag that starts with ``prefix``, then
+    ``extra``: a subprocess keeps the suite's other flags (tests/conftest.py)."""
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(prefix)]
+    return " ".join([*kept, *extra])

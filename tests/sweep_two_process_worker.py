@@ -13,11 +13,11 @@ import sys
 
 def main(argv) -> int:
     spec_path, data_path, out_dir, devices = argv[:4]
-    # the suite's flags (tests/conftest.py: fast compiles) stay; the device count is this one's
-    kept = [f for f in os.environ.get("XLA_FLAGS", "").split()
-            if not f.startswith("--xla_force_host_platform_device_count")]
-    os.environ["XLA_FLAGS"] = " ".join(
-        [*kept, f"--xla_force_host_platform_device_count={int(devices)}"])
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from tests.helpers import xla_flags_without
+
+    count = "--xla_force_host_platform_device_count"  # this process's; the suite's others stay
+    os.environ["XLA_FLAGS"] = xla_flags_without(count, f"{count}={int(devices)}")
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     import jax
 
@@ -27,7 +27,6 @@ def main(argv) -> int:
         jax.distributed.initialize(coordinator_address=coordinator,
                                    num_processes=num_processes, process_id=process_id,
                                    initialization_timeout=60)
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     from jgppn.sweeps.sweep import run_sweep
     from jgppn.sweeps.sweep_spec import SweepSpec
     from jgppn.worlds.data import load_dataset

@@ -15,6 +15,7 @@ from jgppn.train.run import fit
 from jgppn.train.training import TrainConfig
 from jgppn.weights import pretrained_models as pt
 from jgppn.worlds.data import build_dataset
+from tests.helpers import xla_flags_without
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -39,10 +40,8 @@ def rescored():
     in one fresh interpreter that compiles at XLA's default optimisation: these 1000-maze
     evaluations are bound by run time, which the suite's level 0 (tests/conftest.py) makes
     slower than it saves in compiling."""
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-             if not f.startswith("--xla_backend_optimization_level")]
-    env = {**os.environ, "XLA_FLAGS": " ".join(flags), "JAX_PLATFORMS": "cpu",
-           "PYTHONPATH": ROOT}
+    env = {**os.environ, "XLA_FLAGS": xla_flags_without("--xla_backend_optimization_level"),
+           "JAX_PLATFORMS": "cpu", "PYTHONPATH": ROOT}
     out = subprocess.run([sys.executable, "-c", RESCORE], capture_output=True, text=True,
                          timeout=600, env=env, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -145,10 +145,9 @@ def _mean_std(values) -> tuple[float, float | None]:
     return float(np.mean(values)), (float(np.std(values, ddof=1)) if len(values) > 1 else None)
 
 
-def _group_dir(protocol: Protocol, model: str, size: int, root: str,
-               data_dir: str = "data") -> str:
+def _group_dir(protocol: Protocol, model: str, size: int, root: str) -> str:
     """The sweep-group folder of one planner's cell (the data folder does not enter it)."""
-    return staged.group_dir(os.path.join(root, model), spec_for(protocol, model, size, data_dir))
+    return staged.group_dir(os.path.join(root, model), spec_for(protocol, model, size, "data"))
 
 
 def planner_status(protocol: Protocol, model: str, size: int, root: str) -> dict | None:
@@ -257,7 +256,7 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     for model in protocol.planners:
         spec = spec_for(protocol, model, train_size, data_dir)
         group = spec.groups()[0]
-        gdir = _group_dir(protocol, model, train_size, root, data_dir)
+        gdir = staged.group_dir(os.path.join(root, model), spec)
         if not os.path.exists(os.path.join(gdir, "checkpoints")):
             continue
         params = None
