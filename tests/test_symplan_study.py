@@ -1,11 +1,17 @@
 """The SymPlan protocol preset and study driver (experiments.studies.symplan)."""
 
+import dataclasses
 import json
 import os
 
+import jax
+import numpy as np
 import pytest
 
 from experiments.studies import symplan
+from jgppn import generate_mazes
+from jgppn.models import make_planner
+from jgppn.train import training
 
 
 def test_paper_preset_is_symplans_protocol():
@@ -76,3 +82,63 @@ def test_bad_arguments_are_named(bad, capsys):
         symplan.main(["--preset", "smoke", *bad])
     assert err.value.code == 2
     assert bad[1] in capsys.readouterr().err
+
+
+def test_generalise_tests_each_seed_at_each_size_and_k_and_retests_a_planner_trained_further(
+        tmp_path, monkeypatch):
+    """The wiring of --generalise: seed i's parameters, the test size's fresh mazes, K as
+    trained and K = √2·M; results cached with their epoch and maze count, and tested again
+    when either changes."""
+    protocol = dataclasses.replace(symplan.PRESETS["smoke"], planners=("vin",), k=3)
+    root = str(tmp_path / "m15")
+    _fake_history(root, protocol, "vin", 1, finished=False)
+    gdir = symplan._group_dir(protocol, "vin", 15, root)
+    os.makedirs(os.path.join(gdir, "checkpoints"))
+    planner = protocol.planner("vin", 15)
+    mazes, goal_maps = generate_mazes(jax.random.key(0), 1, 7, "news")
+    inits = [make_planner(planner).init(jax.random.key(s), mazes, goal_maps)["params"]
+             for s in range(protocol.seeds)]
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *inits)
+    monkeypatch.setattr(symplan, "restore_group_params", lambda d: stacked)
+    calls = []
+    real = training.jit_evaluate
+
+    def recording(config, params, split):
+        out = real(config, params, split)
+        calls.append((config.planner.k, split.mazes.shape, params, float(out[2])))
+        return out
+
+    monkeypatch.setattr(training, "jit_evaluate", recording)
+    data_dir = str(tmp_path / "data")
+    text = symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=3)
+    assert [(k, shape) for k, shape, _, _ in calls] == [(3, (3, 7, 7))] * 2 + [(10, (3, 7, 7))] * 2
+    for (_, _, params, _), seed in zip(calls, [0, 1, 0, 1], strict=True):
+        jax.tree.map(np.testing.assert_array_equal, params, inits[seed])
+    cached = json.loads(open(os.path.join(gdir, "generalisation-7x7-k10.json")).read())
+    assert (cached["epoch"], cached["mazes"]) == (1, 3)
+    assert [r["test_suc"] for r in cached["runs"]] == [c[3] for c in calls[2:]]
+    assert "| VIN | 1 of 2 epochs | 7 | 3 (fixed) |" in text
+    assert "| VIN | 1 of 2 epochs | 7 | 10 (sqrt2-m) |" in text
+    assert open(os.path.join(root, "generalisation.md")).read() == text
+
+    calls.clear()  # the same epoch and maze count: read back, nothing evaluated
+    assert symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=3) == text
+    assert calls == []
+    symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=2)  # another maze count
+    assert len(calls) == 4 and calls[0][1] == (2, 7, 7)
+    calls.clear()  # trained one epoch further: tested again, the label follows
+    with open(os.path.join(gdir, "history.jsonl"), "a") as handle:
+        handle.write(json.dumps({"epoch": 2, "val_suc": [0.5, 0.7], "val_opt": [0.4, 0.6]})
+                     + "\n")
+    text = symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=2)
+    assert len(calls) == 4 and "| VIN | 2 | 7 | 10 (sqrt2-m) |" in text
+
+
+@pytest.mark.parametrize("bad, message", [
+    (["--test-sizes", "15,x"], "--test-sizes '15,x': give comma-separated integers"),
+    (["--test-sizes", "15,3"], "mazes are at least 5x5, got [3]"),
+    (["--test-mazes", "0"], "--test-mazes 0: give at least 1")])
+def test_bad_generalise_arguments_are_named(bad, message, capsys):
+    with pytest.raises(SystemExit) as err:
+        symplan.main(["--preset", "smoke", "--generalise", *bad])
+    assert err.value.code == 2 and message in capsys.readouterr().err

@@ -4,6 +4,8 @@ SymGPPN trained by one protocol, each over vmapped seeds, beside the published n
     python -m experiments.studies.symplan --preset cpu [--until-epoch N] [--out results_cpu]
     python -m experiments.studies.symplan --preset paper --size 28      # SymPlan's protocol
     python -m experiments.studies.symplan --preset cpu --generalise     # 15 -> 28/49/99
+    python -m experiments.studies.symplan --preset cpu --generalise --test-sizes 15,28 \
+        --test-mazes 50                                               # sizes, mazes per size
 
 Each planner is one sweep (:func:`jgppn.sweeps.sweep.run_sweep`: its seeds stacked on a run
 axis, checkpointed after every epoch) in ``OUT/symplan/<preset>/m<size>/<planner>/``.
@@ -12,7 +14,9 @@ CPU budget advances all five planners together; ``--budget-minutes M`` pauses th
 the first epoch end after M minutes; the table labels a planner that has not
 finished "N of 30 epochs" and reports its validation metrics at its latest epoch. Then
 ``table.md`` / ``table.json`` and ``curves.png`` (validation %Success per epoch, mean over
-seeds) are written beside the planners' folders.
+seeds) are written beside the planners' folders. ``--generalise`` tests the planners as
+trained so far on fresh larger mazes, K fixed and K = √2·M (``generalisation.md``; each
+result is kept with the epoch it tested, so a planner trained further is tested again).
 
 **The protocol** (:data:`PROTOCOL`; SymPlan's text, its code where the text is silent):
 10k/2k/2k maps per size, K = 30, F = 3/5/5 for sizes 15/28/50, 30 epochs, batch 32, RMSprop
@@ -242,38 +246,53 @@ def generalisation_ks(k: int, size: int) -> tuple[tuple[str, int], ...]:
     return (("fixed", k), ("sqrt2-m", max(1, round(math.sqrt(2) * size))))
 
 
-def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_dir: str) -> str:
+def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_dir: str,
+               mazes: int | None = None) -> str:
     """Test every planner trained at ``train_size`` (its selected parameters, each seed) on
-    fresh mazes of each test size, with K fixed and with K = √2·M; a table, cached per cell."""
+    ``mazes`` fresh mazes (default ``protocol.test_mazes``) of each test size, with K fixed
+    and with K = √2·M; a table, ``generalisation.md`` beside the planners' folders.
+
+    Each (size, K) result is cached in the planner's group folder together with the epoch
+    of the parameters it tested and the number of mazes: a planner trained further since, or
+    a different maze count, is tested again (a cache without them, written before they were
+    recorded, is tested again too). A planner that has not finished is labelled
+    "N of 30 epochs", as in the training table."""
     import jax
 
     from jgppn.sweeps.sweep import load_or_build_dataset
     from jgppn.train.training import jit_evaluate, split_arrays
 
+    mazes = protocol.test_mazes if mazes is None else mazes
+    if mazes < 1:
+        raise ValueError(f"mazes must be at least 1, got {mazes}")
     lines = [f"# Size generalisation: trained on {train_size}x{train_size}, "
-             f"{protocol.test_mazes} fresh test mazes per size", "",
-             "| planner | test size | K | %Success | %Optimal |", "|---|---|---|---|---|"]
+             f"{mazes} fresh test mazes per size", "",
+             "| planner | trained | test size | K | %Success | %Optimal |",
+             "|---|---|---|---|---|---|"]
     for model in protocol.planners:
-        spec = spec_for(protocol, model, train_size, data_dir)
-        group = spec.groups()[0]
-        gdir = staged.group_dir(os.path.join(root, model), spec)
-        if not os.path.exists(os.path.join(gdir, "checkpoints")):
+        status = planner_status(protocol, model, train_size, root)
+        gdir = _group_dir(protocol, model, train_size, root)
+        if status is None or not os.path.exists(os.path.join(gdir, "checkpoints")):
             continue
+        spec = spec_for(protocol, model, train_size, data_dir)
+        trained = staged.epochs_label(status["epochs"], status["of"],
+                                      finished=status["split"] == "test")
         params = None
         for m in test_sizes:
             for mode, k in generalisation_ks(protocol.k, m):
                 path = os.path.join(gdir, f"generalisation-{m}x{m}-k{k}.json")
-                if os.path.exists(path):
-                    results = read_json(path)
+                cached = read_json(path) if os.path.exists(path) else None
+                if (isinstance(cached, dict) and cached.get("epoch") == status["epochs"]
+                        and cached.get("mazes") == mazes):
+                    results = cached["runs"]
                 else:
                     params = restore_group_params(gdir) if params is None else params
                     data_spec = dataclasses.replace(spec.data, size=m,
                                                     train_size=protocol.batch_size,
-                                                    valid_size=1,
-                                                    test_size=protocol.test_mazes)
+                                                    valid_size=1, test_size=mazes)
                     test = split_arrays("news", load_or_build_dataset(
                         spec.replace(data=data_spec), "news", m, progress=False).test)
-                    config = spec.train_config(group)
+                    config = spec.train_config(spec.groups()[0])
                     config = dataclasses.replace(config, planner=dataclasses.replace(
                         config.planner, k=k))  # the same weights at any size and K
                     results = []
@@ -281,8 +300,9 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
                         one = jax.tree.map(lambda x, i=i: x[i], params)
                         _, opt, suc, _ = jit_evaluate(config, one, test)
                         results.append({"test_opt": float(opt), "test_suc": float(suc)})
-                    write_json(path, results)
-                lines.append(f"| {NAMES[model]} | {m} | {k} ({mode}) | "
+                    write_json(path, {"epoch": status["epochs"], "mazes": mazes,
+                                      "runs": results})
+                lines.append(f"| {NAMES[model]} | {trained} | {m} | {k} ({mode}) | "
                              f"{_pm(_mean_std([r['test_suc'] for r in results]))} | "
                              f"{_pm(_mean_std([r['test_opt'] for r in results]))} |")
     text = "\n".join(lines) + "\n"
@@ -291,11 +311,30 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     return text
 
 
+def _test_sizes(parser, text: str | None, preset: str) -> tuple[int, ...]:
+    if text is None:
+        return (9, 11) if preset == "smoke" else (15, 28, 49, 99)
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        parser.error(f"--test-sizes {text!r}: give comma-separated integers such as 15,28")
+    bad = [m for m in sizes if m < 5]
+    if bad:
+        parser.error(f"--test-sizes {text!r}: mazes are at least 5x5, got {bad}")
+    return sizes
+
+
 def main(argv=None) -> int:
     parser = study_parser("python -m experiments.studies.symplan", __doc__.split("\n")[0],
                           PRESETS)
     parser.add_argument("--generalise", action="store_true",
-                        help="test the trained planners at 15/28/49/99 instead of training")
+                        help="test the trained planners on larger mazes instead of training")
+    parser.add_argument("--test-sizes",
+                        help="--generalise: comma-separated maze sizes (default 15,28,49,99; "
+                             "smoke preset 9,11)")
+    parser.add_argument("--test-mazes", type=int,
+                        help="--generalise: fresh mazes per size (default: the preset's, "
+                             "cpu 200, paper 1000)")
     args = parse_study(parser, argv)
     protocol = PRESETS[args.preset]
     size = args.size or protocol.sizes[0]
@@ -303,8 +342,10 @@ def main(argv=None) -> int:
         parser.error(f"--size {size}: mazes are at least 5x5")
     root = os.path.join(args.out, "symplan", args.preset, f"m{size}")
     if args.generalise:
-        sizes = (9, 11) if args.preset == "smoke" else (15, 28, 49, 99)
-        print(generalise(protocol, size, sizes, root, args.data_dir))
+        sizes = _test_sizes(parser, args.test_sizes, args.preset)
+        if args.test_mazes is not None and args.test_mazes < 1:
+            parser.error(f"--test-mazes {args.test_mazes}: give at least 1")
+        print(generalise(protocol, size, sizes, root, args.data_dir, args.test_mazes))
         return 0
     code = train_stage(lambda: train_planners(protocol, size, root, args.data_dir,
                                               args.until_epoch, args.chunk, not args.quiet,
