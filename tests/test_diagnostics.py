@@ -149,11 +149,11 @@ def test_evaluate_by_distance_on_the_command_line(capsys):
     assert [b["distances"] for b in results["test"]["by_distance"]["bands"]] == ["1-9", "10+"]
 
 
-@pytest.mark.parametrize("flag,message", [("1,x", "not a comma-separated list of integers"),
+@pytest.mark.parametrize("flag,message", [("1,x", "give comma-separated integers"),
                                           ("5,3", "strictly increasing")])
 def test_evaluate_by_distance_bad_edges(flag, message, capsys):
     rc = jgppn_main(["evaluate", "--pretrained", "vin-news-15", "--mazes", "4",
                      "--by-distance", flag])
     err = capsys.readouterr().err
     assert rc == 2
-    assert f"--by-distance {flag}" in err and message in err
+    assert f"--by-distance {flag!r}" in err and message in err

@@ -54,7 +54,10 @@ def test_run_directory_on_larger_mazes_and_read_back(tmp_path, monkeypatch, caps
     assert len(calls) == 3
 
 
-def test_bad_sizes_are_named(capsys):
-    with pytest.raises(SystemExit):
-        generalise.main(["--planners", "x", "--sizes", "a,b"])
-    assert "--sizes must be integers" in capsys.readouterr().err
+@pytest.mark.parametrize("sizes, message", [
+    ("a,b", "--sizes 'a,b': give comma-separated integers"),
+    ("9,4", "--sizes '9,4': every entry must be at least 5, got 4")])
+def test_bad_sizes_are_named(sizes, message, capsys):
+    with pytest.raises(SystemExit) as err:
+        generalise.main(["--planners", "x", "--sizes", sizes])
+    assert err.value.code == 2 and message in capsys.readouterr().err

@@ -136,7 +136,7 @@ def test_generalise_tests_each_seed_at_each_size_and_k_and_retests_a_planner_tra
 
 @pytest.mark.parametrize("bad, message", [
     (["--test-sizes", "15,x"], "--test-sizes '15,x': give comma-separated integers"),
-    (["--test-sizes", "15,3"], "mazes are at least 5x5, got [3]"),
+    (["--test-sizes", "15,3"], "--test-sizes '15,3': every entry must be at least 5, got 3"),
     (["--test-mazes", "0"], "--test-mazes 0: give at least 1")])
 def test_bad_generalise_arguments_are_named(bad, message, capsys):
     with pytest.raises(SystemExit) as err:

@@ -20,6 +20,7 @@ import os
 import sys
 import time
 
+from jgppn.cli.flags import int_list
 from jgppn.io.fileio import read_json, write_json
 from jgppn.models import PlannerConfig
 from jgppn.train.training import TrainConfig, jit_evaluate, split_arrays
@@ -88,11 +89,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="results_cpu/size-generalisation/paper-planners")
     args = parser.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",") if s]
-    except ValueError:
-        parser.error(f"--sizes must be integers, got {args.sizes!r}")
-    if args.mazes < 1 or not sizes or min(sizes) < 5:
-        parser.error("--mazes must be >= 1 and every --sizes entry >= 5")
+        sizes = list(int_list("--sizes", args.sizes, minimum=5))
+    except ValueError as err:
+        parser.error(f"{err} (mazes are at least 5x5)")
+    if args.mazes < 1:
+        parser.error(f"--mazes {args.mazes}: give at least 1")
     result_path = os.path.join(args.out, "generalisation.json")
     done = {(r["planner"], r.get("params"), r["size"], r["k"]): r for r in (
         read_json(result_path)["rows"] if os.path.exists(result_path) else [])

@@ -18,6 +18,7 @@ import os
 
 import numpy as np
 
+from jgppn.cli.flags import int_list
 from jgppn.worlds.data import build_dataset, save_dataset
 from jgppn.worlds.planning import optimal_distances, unreachable_distance
 
@@ -70,7 +71,10 @@ def main(argv=None) -> None:
     parser.add_argument("--sample", type=int, default=32, help="mazes per size for the figure")
     parser.add_argument("--figure", default="results_cpu/long-horizon/path_lengths.png")
     args = parser.parse_args(argv)
-    sizes = [int(s) for s in args.sizes.split(",")]
+    try:
+        sizes = list(int_list("--sizes", args.sizes, minimum=5))
+    except ValueError as err:
+        parser.error(f"{err} (mazes are at least 5x5)")
     if args.build:
         for size in sizes:
             path = os.path.abspath(dataset_path(args.data_dir, size, args.seed))

@@ -51,6 +51,7 @@ import sys
 import numpy as np
 
 from experiments.studies.staged_cli import parse_study, study_parser, train_stage
+from jgppn.cli.flags import int_list
 from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
 from jgppn.sweeps import staged
@@ -315,13 +316,9 @@ def _test_sizes(parser, text: str | None, preset: str) -> tuple[int, ...]:
     if text is None:
         return (9, 11) if preset == "smoke" else (15, 28, 49, 99)
     try:
-        sizes = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        parser.error(f"--test-sizes {text!r}: give comma-separated integers such as 15,28")
-    bad = [m for m in sizes if m < 5]
-    if bad:
-        parser.error(f"--test-sizes {text!r}: mazes are at least 5x5, got {bad}")
-    return sizes
+        return int_list("--test-sizes", text, minimum=5)
+    except ValueError as err:
+        parser.error(f"{err} (mazes are at least 5x5)")
 
 
 def main(argv=None) -> int:

@@ -108,19 +108,17 @@ def _torch_planner(args: argparse.Namespace):
 def _band_edges(text: str | None) -> tuple[int, ...] | None:
     """The ``--by-distance`` edges (None without the flag; ValueError naming a bad list)."""
     from jgppn.analysis.diagnostics import DEFAULT_EDGES, check_edges
+    from jgppn.cli.flags import int_list
 
     if text is None:
         return None
     if text == "default":
         return DEFAULT_EDGES
-    try:
-        edges = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise ValueError(f"--by-distance {text}: not a comma-separated list of integers") from None
+    edges = int_list("--by-distance", text)
     try:
         return check_edges(edges)
     except ValueError as err:
-        raise ValueError(f"--by-distance {text}: {err}") from None
+        raise ValueError(f"--by-distance {text!r}: {err}") from None
 
 
 def _evaluate(args: argparse.Namespace, splits: tuple[str, ...]) -> dict:
