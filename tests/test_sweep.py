@@ -292,13 +292,14 @@ def test_staged_cells_equal_one_uninterrupted_sweep(spec, dataset, swept, tmp_pa
     parameters are stacked over the group's runs."""
     from jgppn.io.checkpoint import CheckpointError
     from jgppn.sweeps import staged
-    from jgppn.sweeps.sweep import restore_group_params
+    from jgppn.sweeps.sweep import group_checkpoint_epoch, restore_group_params
 
     datasets = {("news", 7): dataset}
     out = str(tmp_path / "cell")
     gdir = staged.group_dir(out, spec)
     with pytest.raises(CheckpointError, match="no checkpoints folder"):
         restore_group_params(gdir)
+    assert group_checkpoint_epoch(gdir) is None
     real = sweep_lib.run_sweep
     calls = []
 
@@ -310,6 +311,8 @@ def test_staged_cells_equal_one_uninterrupted_sweep(spec, dataset, swept, tmp_pa
         patch.setattr(staged, "run_sweep", counted)
         staged.train_cells([(spec, out)], spec.base.epochs, until_epoch=1, progress=False)
         assert staged.epochs_done(gdir) == 1 and not staged.finished(gdir)
+        assert group_checkpoint_epoch(gdir) == 1
+        epoch_1 = restore_group_params(gdir, 1)
         staged.train_cells([(spec, out)], spec.base.epochs, until_epoch=1, progress=False)
         assert calls == [False]  # already at its budget: not run again
         staged.train_cells([(spec, out)], spec.base.epochs, stop=lambda: False, progress=False)
@@ -322,6 +325,12 @@ def test_staged_cells_equal_one_uninterrupted_sweep(spec, dataset, swept, tmp_pa
             assert got[name] == pytest.approx(want[name], rel=1e-6, abs=1e-7), name
     params = restore_group_params(gdir)
     assert {leaf.shape[0] for leaf in jax.tree.leaves(params)} == {len(rows)}
+    last = group_checkpoint_epoch(gdir)
+    assert last == spec.base.epochs
+    jax.tree.map(np.testing.assert_array_equal, restore_group_params(gdir, last), params)
+    with pytest.raises(CheckpointError, match=f"no checkpoint of epoch 99 .*{last}"):
+        restore_group_params(gdir, 99)
+    assert jax.tree.structure(epoch_1) == jax.tree.structure(params)
     assert staged.epochs_label(1, 30) == "1 of 30 epochs" and staged.epochs_label(30, 30) == "30"
 
 

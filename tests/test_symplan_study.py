@@ -99,7 +99,11 @@ def test_generalise_tests_each_seed_at_each_size_and_k_and_retests_a_planner_tra
     inits = [make_planner(planner).init(jax.random.key(s), mazes, goal_maps)["params"]
              for s in range(protocol.seeds)]
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *inits)
-    monkeypatch.setattr(symplan, "restore_group_params", lambda d: stacked)
+    checkpoint_epoch = [1]
+    restored = []
+    monkeypatch.setattr(symplan, "group_checkpoint_epoch", lambda d: checkpoint_epoch[0])
+    monkeypatch.setattr(symplan, "restore_group_params",
+                        lambda d, epoch: restored.append(epoch) or stacked)
     calls = []
     real = training.jit_evaluate
 
@@ -126,12 +130,16 @@ def test_generalise_tests_each_seed_at_each_size_and_k_and_retests_a_planner_tra
     assert calls == []
     symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=2)  # another maze count
     assert len(calls) == 4 and calls[0][1] == (2, 7, 7)
-    calls.clear()  # trained one epoch further: tested again, the label follows
+    calls.clear()  # the history has epoch 2, its checkpoint not yet written: epoch 1 stands
     with open(os.path.join(gdir, "history.jsonl"), "a") as handle:
         handle.write(json.dumps({"epoch": 2, "val_suc": [0.5, 0.7], "val_opt": [0.4, 0.6]})
                      + "\n")
     text = symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=2)
+    assert calls == [] and "| VIN | 1 of 2 epochs | 7 | 10 (sqrt2-m) |" in text
+    checkpoint_epoch[0] = 2  # trained one epoch further: tested again, the label follows
+    text = symplan.generalise(protocol, 15, (7,), root, data_dir, mazes=2)
     assert len(calls) == 4 and "| VIN | 2 | 7 | 10 (sqrt2-m) |" in text
+    assert restored == [1, 1, 2]  # each restore names the epoch it labels
 
 
 @pytest.mark.parametrize("bad, message", [

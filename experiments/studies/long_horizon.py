@@ -50,10 +50,11 @@ import sys
 import numpy as np
 
 from experiments.studies.staged_cli import parse_study, study_parser, train_stage
+from jgppn.io.checkpoint import CheckpointError
 from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
 from jgppn.sweeps import staged
-from jgppn.sweeps.sweep import restore_group_params
+from jgppn.sweeps.sweep import group_checkpoint_epoch, restore_group_params
 from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec
 from jgppn.train.training import TrainConfig
 
@@ -189,7 +190,8 @@ def bucket_counts(mazes, goal_maps, actions, distances, edges) -> dict:
 def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
                   data_dir: str) -> dict | None:
     """How far a cell got, its validation curve and the test split's bucket counts per seed
-    of its selected parameters (cached per epoch reached); None before its first epoch."""
+    of its selected parameters at its latest checkpoint (cached per checkpoint epoch); None
+    before its first epoch."""
     gdir = _group_dir(protocol, model, k, size, root)
     history_path = os.path.join(gdir, "history.jsonl")
     if not os.path.exists(history_path):
@@ -201,7 +203,12 @@ def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
               "best_val_opt": [float(max(r["val_opt"][i] for r in history))
                                for i in range(len(history[-1]["val_opt"]))],
               "train_hours": sum(r.get("wall_seconds", 0.0) for r in history) / 3600}
-    cache = os.path.join(gdir, f"buckets-e{epochs}.json")
+    # the buckets are of the checkpoint's epoch, not the history's last line: a study
+    # training meanwhile writes its history before that epoch's checkpoint
+    tested = group_checkpoint_epoch(gdir)
+    if tested is None:
+        raise CheckpointError(f"{gdir}: no checkpoint to evaluate")
+    cache = os.path.join(gdir, f"buckets-e{tested}.json")
     if os.path.exists(cache):
         return {**status, **read_json(cache)}
     import jax
@@ -217,7 +224,7 @@ def evaluate_cell(protocol: Protocol, model: str, k: int, size: int, root: str,
     config = spec.train_config(spec.groups()[0]).planner
     net = make_planner(config)
     forward = jax.jit(lambda p, m, g: actions_from_logits(net.apply({"params": p}, m, g)))
-    params = restore_group_params(gdir)
+    params = restore_group_params(gdir, tested)
     edges = bucket_edges(size)
     per_seed = []
     for i in range(len(status["best_val_opt"])):

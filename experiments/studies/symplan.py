@@ -55,7 +55,7 @@ from jgppn.cli.flags import int_list
 from jgppn.io.fileio import atomic_open, read_json, read_jsonl, write_json
 from jgppn.models import PlannerConfig
 from jgppn.sweeps import staged
-from jgppn.sweeps.sweep import restore_group_params
+from jgppn.sweeps.sweep import group_checkpoint_epoch, restore_group_params
 from jgppn.sweeps.sweep_spec import DataSpec, SweepSpec
 from jgppn.train.training import TrainConfig
 
@@ -254,10 +254,10 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     and with K = √2·M; a table, ``generalisation.md`` beside the planners' folders.
 
     Each (size, K) result is cached in the planner's group folder together with the epoch
-    of the parameters it tested and the number of mazes: a planner trained further since, or
-    a different maze count, is tested again (a cache without them, written before they were
-    recorded, is tested again too). A planner that has not finished is labelled
-    "N of 30 epochs", as in the training table."""
+    of the checkpoint it tested (the latest) and the number of mazes: a planner trained
+    further since, or a different maze count, is tested again (a cache without them, written
+    before they were recorded, is tested again too). A row is labelled with its checkpoint's
+    epoch, "N of 30 epochs" before the last, as in the training table."""
     import jax
 
     from jgppn.sweeps.sweep import load_or_build_dataset
@@ -273,21 +273,24 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
     for model in protocol.planners:
         status = planner_status(protocol, model, train_size, root)
         gdir = _group_dir(protocol, model, train_size, root)
-        if status is None or not os.path.exists(os.path.join(gdir, "checkpoints")):
+        # the epoch of the checkpoint tested, not the history's last line: a study training
+        # meanwhile writes its history before that epoch's checkpoint
+        epoch = group_checkpoint_epoch(gdir)
+        if status is None or epoch is None:
             continue
         spec = spec_for(protocol, model, train_size, data_dir)
-        trained = staged.epochs_label(status["epochs"], status["of"],
-                                      finished=status["split"] == "test")
+        trained = staged.epochs_label(epoch, status["of"], finished=status["split"] == "test"
+                                      and epoch == status["epochs"])
         params = None
         for m in test_sizes:
             for mode, k in generalisation_ks(protocol.k, m):
                 path = os.path.join(gdir, f"generalisation-{m}x{m}-k{k}.json")
                 cached = read_json(path) if os.path.exists(path) else None
-                if (isinstance(cached, dict) and cached.get("epoch") == status["epochs"]
+                if (isinstance(cached, dict) and cached.get("epoch") == epoch
                         and cached.get("mazes") == mazes):
                     results = cached["runs"]
                 else:
-                    params = restore_group_params(gdir) if params is None else params
+                    params = restore_group_params(gdir, epoch) if params is None else params
                     data_spec = dataclasses.replace(spec.data, size=m,
                                                     train_size=protocol.batch_size,
                                                     valid_size=1, test_size=mazes)
@@ -301,7 +304,7 @@ def generalise(protocol: Protocol, train_size: int, test_sizes, root: str, data_
                         one = jax.tree.map(lambda x, i=i: x[i], params)
                         _, opt, suc, _ = jit_evaluate(config, one, test)
                         results.append({"test_opt": float(opt), "test_suc": float(suc)})
-                    write_json(path, {"epoch": status["epochs"], "mazes": mazes,
+                    write_json(path, {"epoch": epoch, "mazes": mazes,
                                       "runs": results})
                 lines.append(f"| {NAMES[model]} | {trained} | {m} | {k} ({mode}) | "
                              f"{_pm(_mean_std([r['test_suc'] for r in results]))} | "

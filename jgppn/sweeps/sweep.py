@@ -153,11 +153,21 @@ def load_or_build_dataset(spec: SweepSpec, mechanism: str, size: int,
     return dataset
 
 
-def restore_group_params(gdir: str | os.PathLike):
+def group_checkpoint_epoch(gdir: str | os.PathLike) -> int | None:
+    """The epoch of a sweep group's latest checkpoint (its step), read from the folder names
+    without restoring anything; None without a checkpoint."""
+    path = os.path.join(gdir, "checkpoints")
+    if not os.path.isdir(path):
+        return None
+    steps = [int(name) for name in os.listdir(path) if name.isdigit()]
+    return max(steps) if steps else None
+
+
+def restore_group_params(gdir: str | os.PathLike, epoch: int | None = None):
     """The selected parameters of a sweep group (each run's best validation %Optimal so far)
-    at its latest checkpoint: a pytree whose leaves are stacked over the group's padded runs,
-    index ``i`` being run ``i`` of its ``group.json``. A ``CheckpointError`` naming the
-    folder if it has no checkpoint."""
+    at the checkpoint of ``epoch`` (default the latest): a pytree whose leaves are stacked
+    over the group's padded runs, index ``i`` being run ``i`` of its ``group.json``. A
+    ``CheckpointError`` naming the folder if it has no checkpoint, or none of that epoch."""
     import logging
 
     path = os.path.join(gdir, "checkpoints")
@@ -168,9 +178,12 @@ def restore_group_params(gdir: str | os.PathLike):
     absl.setLevel(logging.ERROR)  # orbax's restore notices, for this call only
     mgr = checkpoint.manager(path)
     try:
-        step = checkpoint.latest_step(mgr)
+        step = checkpoint.latest_step(mgr) if epoch is None else epoch
         if step is None:
             raise checkpoint.CheckpointError(f"{gdir}: no checkpoint to restore")
+        if step not in mgr.all_steps():
+            raise checkpoint.CheckpointError(f"{gdir}: no checkpoint of epoch {step} "
+                                             f"(it has {sorted(mgr.all_steps())})")
         return mgr.restore(step)["best_params"]
     finally:
         mgr.close()
