@@ -172,3 +172,19 @@ def test_every_documented_command_has_help(command):
         _main_of(command)(["--help"])
     assert exit_.value.code == 0
     assert out.getvalue().startswith("usage: "), out.getvalue()[:200]
+
+
+def _modules_with_main() -> list[str]:
+    paths = [*(ROOT / "experiments").rglob("*.py"), *(ROOT / "jgppn").rglob("*.py")]
+    return sorted(".".join(p.relative_to(ROOT).with_suffix("").parts) for p in paths
+                  if re.search(r"(?m)^def main\(", p.read_text()))
+
+
+@pytest.mark.parametrize("command", sorted(set(COMMANDS) | set(_modules_with_main())))
+def test_every_command_opens_with_a_summary_line(command):
+    """``--help`` shows a command's first docstring line as its description, so that line is a
+    whole summary, with a blank line after it (PEP 257), not a sentence cut where it wraps."""
+    module = importlib.import_module(command)
+    lines = (module.__doc__ or "").strip().split("\n")
+    assert lines[0].strip(), command
+    assert len(lines) == 1 or not lines[1].strip(), f"{command}: {lines[:2]}"

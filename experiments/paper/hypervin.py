@@ -1,5 +1,4 @@
-"""Appendix Table 10 (table:hypervin): Hyper-VIN, VIN, GPPN over several seeds, and value
-iteration.
+"""Appendix Table 10 (table:hypervin): Hyper-VIN, VIN and GPPN over seeds, beside value iteration.
 
     python -m experiments.paper.hypervin --preset smoke|cpu|paper [--out results]
 

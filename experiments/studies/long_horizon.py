@@ -1,5 +1,7 @@
-"""Long-horizon planning (DT-VIN's protocol): VIN, GPPN and DT-VIN at depths up to 600 on
-35x35 mazes (5000 on 100x100), each over vmapped seeds, scored by shortest-path length.
+"""Long-horizon planning (DT-VIN's protocol): VIN, GPPN and DT-VIN at depths up to 600.
+
+On 35x35 mazes (and on 100x100, to depth 5000) each planner trains over vmapped seeds and is
+scored by shortest-path length.
 
     python -m experiments.studies.long_horizon --preset cpu [--until-epoch N] [--out results_cpu]
     python -m experiments.studies.long_horizon --preset paper --size 100 --until-epoch 1

@@ -1,5 +1,6 @@
-"""SymPlan's 2D-navigation table (Zhao et al., ICLR 2023): VIN, GPPN, ConvGPPN, SymVIN and
-SymGPPN trained by one protocol, each over vmapped seeds, beside the published numbers.
+"""SymPlan's 2D-navigation table (Zhao et al., ICLR 2023), beside the published numbers.
+
+VIN, GPPN, ConvGPPN, SymVIN and SymGPPN are trained by one protocol, each over vmapped seeds.
 
     python -m experiments.studies.symplan --preset cpu [--until-epoch N] [--out results_cpu]
     python -m experiments.studies.symplan --preset paper --size 28      # SymPlan's protocol
